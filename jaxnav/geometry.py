@@ -1,0 +1,142 @@
+"""Pure 2-D geometry: exact ray casting against boxes, discs, the map border and grids.
+
+Nothing here knows about robots or rewards (ARCHITECTURE.md). All functions are unbatched;
+callers ``vmap``. A ray is an origin ``o`` [2] and unit directions ``d`` [n, 2]; distances are
+along the ray from ``o``. ``INF`` means no hit.
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+INF = jnp.float32(1e9)
+_BIG = 1e30
+
+
+def _safe_inv(d: jax.Array) -> jax.Array:
+    """1/d with zero components mapped to a huge finite value (slab test stays exact)."""
+    return jnp.where(jnp.abs(d) > 1e-12, 1.0 / jnp.where(jnp.abs(d) > 1e-12, d, 1.0), _BIG)
+
+
+def unit(angles: jax.Array) -> jax.Array:
+    """Unit vectors [..., 2] for angles [...] (rad)."""
+    return jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
+
+
+def ray_boxes(o: jax.Array, d: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
+    """Entry distance of each ray into each axis-aligned box (slab method).
+
+    Args: o [2], d [n, 2] unit directions, boxes [4, K] rows (x0, y0, x1, y1), valid [K].
+    Returns t [n, K]: 0 when ``o`` is inside the box, ``INF`` when the ray misses.
+    Boxes are stored structure-of-arrays so K is the innermost axis: on the CPU this
+    vectorizes ~6x better than a trailing axis of 2 or 4.
+    """
+    inv = _safe_inv(d)
+    ix, iy = inv[:, 0:1], inv[:, 1:2]  # [n, 1]
+    ax, bx = (boxes[0] - o[0]) * ix, (boxes[2] - o[0]) * ix  # [n, K]
+    ay, by = (boxes[1] - o[1]) * iy, (boxes[3] - o[1]) * iy
+    t_enter = jnp.maximum(jnp.maximum(jnp.minimum(ax, bx), jnp.minimum(ay, by)), 0.0)
+    t_exit = jnp.minimum(jnp.maximum(ax, bx), jnp.maximum(ay, by))
+    return jnp.where((t_exit >= t_enter) & valid, t_enter, INF)
+
+
+def ray_border(o: jax.Array, d: jax.Array, size: jax.Array) -> jax.Array:
+    """Distance [n] from ``o`` (inside the map [0, W] x [0, H]) to the map border along each ray."""
+    inv = _safe_inv(d)
+    lo = (0.0 - o) * inv
+    hi = (size - o) * inv
+    return jnp.maximum(jnp.min(jnp.maximum(lo, hi), axis=-1), 0.0)
+
+
+def ray_discs(o: jax.Array, d: jax.Array, centres: jax.Array, radii: jax.Array, active: jax.Array) -> jax.Array:
+    """Entry distance [n, M] of each ray into each disc (0 if ``o`` is inside, ``INF`` on a miss)."""
+    oc = o - centres  # [M, 2]
+    b = d @ oc.T  # [n, M]
+    c = jnp.sum(oc * oc, axis=-1) - radii**2  # [M]
+    disc = b * b - c[None, :]
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    t_far = -b + sq
+    t_near = jnp.maximum(-b - sq, 0.0)
+    hit = (disc >= 0.0) & (t_far >= 0.0) & active[None, :]
+    return jnp.where(hit, t_near, INF)
+
+
+def first_hit(t: jax.Array, labels: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Nearest hit per ray: t [n, K] and labels [K] -> (distance [n], label [n]).
+
+    Labels come from comparisons, not a gather (gathers are slow on the CPU); on a tie the
+    larger label wins.
+    """
+    t_min = jnp.min(t, axis=-1)
+    lab = jnp.max(jnp.where(t <= t_min[:, None], labels[None, :].astype(jnp.int32), 0), axis=-1)
+    return t_min, jnp.where(t_min < INF, lab, 0)
+
+
+def point_box_distance(p: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
+    """Euclidean distance [K] from point ``p`` [2] to each box [4, K] (0 inside, ``INF`` for padding)."""
+    gx = jnp.maximum(jnp.maximum(boxes[0] - p[0], p[0] - boxes[2]), 0.0)
+    gy = jnp.maximum(jnp.maximum(boxes[1] - p[1], p[1] - boxes[3]), 0.0)
+    return jnp.where(valid, jnp.sqrt(gx * gx + gy * gy), INF)
+
+
+def point_border_distance(p: jax.Array, size: jax.Array) -> jax.Array:
+    """Distance from ``p`` to the nearest map border (negative outside the map)."""
+    return jnp.minimum(jnp.min(p), jnp.min(size - p))
+
+
+def point_disc_distance(p: jax.Array, centres: jax.Array, radii: jax.Array, active: jax.Array) -> jax.Array:
+    """Distance [M] from ``p`` to each disc's edge (negative inside, ``INF`` for inactive discs)."""
+    return jnp.where(active, jnp.linalg.norm(centres - p, axis=-1) - radii, INF)
+
+
+def dda_trip_count(max_range: float, resolution: float) -> int:
+    """Cells a ray of length ``max_range`` can cross: |dx| + |dy| <= sqrt(2) R, plus the ends."""
+    return int(math.ceil(1.4143 * max_range / resolution)) + 3
+
+
+def ray_grid(grid: jax.Array, resolution: float, o: jax.Array, d: jax.Array, n_cells: int) -> tuple[jax.Array, jax.Array]:
+    """Exact grid traversal (Amanatides–Woo DDA) of one ray through an occupancy grid.
+
+    Visits the cells the ray crosses, in order, for a fixed trip count ``n_cells`` (no
+    unbounded loop). Outside the grid counts as wall (label 1).
+    Args: grid int8 [H, W] (0 free), o [2], d [2] unit direction.
+    Returns (distance to the first occupied cell or ``INF``, label of that cell or 0).
+    """
+    h, w = grid.shape
+    ix = jnp.floor(o[0] / resolution).astype(jnp.int32)
+    iy = jnp.floor(o[1] / resolution).astype(jnp.int32)
+    step = jnp.where(d >= 0, 1, -1).astype(jnp.int32)
+    inv = jnp.abs(_safe_inv(d))
+    nxt = (jnp.stack([ix, iy]) + (step > 0)).astype(jnp.float32) * resolution
+    t_max = jnp.where(jnp.abs(d) > 1e-12, (nxt - o) / jnp.where(jnp.abs(d) > 1e-12, d, 1.0), _BIG)
+    t_delta = resolution * inv
+
+    def body(_, carry):
+        ix, iy, t_max, t_cur, hit_t, hit_l = carry
+        inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+        lab = jnp.where(inside, grid[jnp.clip(iy, 0, h - 1), jnp.clip(ix, 0, w - 1)].astype(jnp.int32), 1)
+        new_hit = (hit_t >= INF) & (lab != 0)
+        hit_t = jnp.where(new_hit, t_cur, hit_t)
+        hit_l = jnp.where(new_hit, lab, hit_l)
+        x_first = t_max[0] < t_max[1]
+        t_cur = jnp.where(x_first, t_max[0], t_max[1])
+        ix = jnp.where(x_first, ix + step[0], ix)
+        iy = jnp.where(x_first, iy, iy + step[1])
+        t_max = jnp.where(x_first, t_max.at[0].add(t_delta[0]), t_max.at[1].add(t_delta[1]))
+        return ix, iy, t_max, t_cur, hit_t, hit_l
+
+    init = (ix, iy, t_max, jnp.float32(0.0), INF, jnp.int32(0))
+    *_, hit_t, hit_l = jax.lax.fori_loop(0, n_cells, body, init)
+    return hit_t, hit_l
+
+
+def segment_boxes_hit(a: jax.Array, b: jax.Array, boxes: jax.Array, valid: jax.Array, inflate: float = 0.0) -> jax.Array:
+    """Whether segment a->b [2] touches each box [4, K] grown by ``inflate`` (exact slab clip) -> [K] bool."""
+    seg = b - a
+    length = jnp.linalg.norm(seg)
+    d = seg / jnp.maximum(length, 1e-12)
+    grown = boxes + jnp.array([-inflate, -inflate, inflate, inflate])[:, None]
+    t = ray_boxes(a, d[None, :], grown, valid)[0]
+    return t <= length

@@ -1,0 +1,119 @@
+"""Named env profiles: ``env, params = jaxnav.make("thesis-250")`` (gymnax-style registry).
+
+Every profile is a map generator plus default ``EnvParams``. Keyword overrides replace
+``EnvParams`` fields (``make("thesis-250", round_trip=True)``); ``"scene:PATH"`` loads a fixed
+scene file (format in ``scenes/README.md``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+from jaxnav.env import NavEnv
+from jaxnav.generators.lattice import Lattice
+from jaxnav.generators.random_obstacles import RandomObstacles
+from jaxnav.types import EnvParams
+
+THESIS_PARAMS = EnvParams(resolution=1.0, robot_radius=0.5, step_length=1.0, max_range=6.0, d_col=0.05,
+                          d_cozy=2.0, d_warn=1.0, d_win=2.0, max_steps=1000)
+
+
+def _thesis(**kw):
+    return RandomObstacles(), THESIS_PARAMS, 0
+
+
+def _thesis_dynamic(**kw):
+    return RandomObstacles(), THESIS_PARAMS.replace(disc_speed=0.3, disc_radius=1.5), 8
+
+
+def _halls(**kw):
+    gen = Lattice(mode="halls", nx=4, ny=4, cell=30, wall=2, door=5, extra_door=0.2, n_objects=12)
+    return gen, THESIS_PARAMS.replace(max_steps=1200), 0
+
+
+def _maze(**kw):
+    gen = Lattice(mode="maze", nx=8, ny=8, cell=8, wall=2)
+    return gen, THESIS_PARAMS.replace(max_range=6.0, d_cozy=1.5, d_warn=0.75, max_steps=1000), 0
+
+
+def _small(**kw):
+    gen = RandomObstacles(width=32, height=32, n_min=3, n_max=8, size_min=2, size_max=6, start=(3.0, 3.0),
+                          goal=(29.0, 29.0), clear_radius=3.0, coarsen=1)
+    return gen, THESIS_PARAMS.replace(max_range=4.0, d_cozy=1.5, d_win=1.5, max_steps=150), 0
+
+
+def _robotino(**kw):
+    """Festo Robotino scale: 0.37 m body, IR range 0.04-0.30 m (non-linear response), 4 m × 4 m room."""
+    gen = RandomObstacles(width=80, height=80, resolution=0.05, n_min=4, n_max=10, size_min=4, size_max=12,
+                          start=(0.4, 0.4), goal=(3.6, 3.6), clear_radius=0.45, robot_radius=0.185, coarsen=2)
+    params = EnvParams(resolution=0.05, robot_radius=0.185, step_length=0.1, max_range=0.30, min_range=0.04,
+                       d_col=0.01, d_cozy=0.12, d_warn=0.06, d_win=0.2, max_steps=800,
+                       ir_robotino=True, sensor_noise=0.01)
+    return gen, params, 0
+
+
+PROFILES: dict[str, Callable] = {
+    "thesis-250": _thesis,
+    "thesis-250-dynamic": _thesis_dynamic,
+    "halls": _halls,
+    "maze": _maze,
+    "small": _small,
+    "robotino": _robotino,
+}
+BACKENDS = ("raycast",)
+
+
+def _scene(path: str):
+    from jaxnav.generators.scene_file import FixedScene, load_scene
+
+    scene = load_scene(path)
+    params = THESIS_PARAMS.replace(resolution=scene.resolution, **scene.params)
+    return FixedScene(scene), params, 0
+
+
+def make(name: str, backend: str = "raycast", raycast: str = "boxes", n_discs: int | None = None,
+         **overrides) -> tuple[NavEnv, EnvParams]:
+    """Build the env of profile ``name``; returns ``(env, default params)``.
+
+    Args:
+      name: one of ``PROFILES`` or ``"scene:PATH"``.
+      backend: ``"raycast"`` (the exact 2-D world).
+      raycast: ``"boxes"`` (analytic) or ``"grid"`` (DDA cell traversal).
+      n_discs: number of dynamic discs (default: the profile's).
+      **overrides: ``EnvParams`` fields to replace.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r}: allowed values are {', '.join(map(repr, BACKENDS))}")
+    if name.startswith("scene:"):
+        gen, params, discs = _scene(name[len("scene:"):])
+    elif name in PROFILES:
+        gen, params, discs = PROFILES[name]()
+    else:
+        raise ValueError(f"unknown env profile {name!r}: allowed values are "
+                         f"{', '.join(map(repr, PROFILES))} or 'scene:PATH'")
+    fields = {f.name for f in dataclasses.fields(EnvParams)}
+    bad = sorted(set(overrides) - fields)
+    if bad:
+        raise ValueError(f"unknown EnvParams field(s) {bad}: allowed fields are {sorted(fields)}")
+    params = params.replace(**overrides)
+    validate_params(params)
+    env = NavEnv(gen, params, n_discs=discs if n_discs is None else n_discs, raycast=raycast, name=name)
+    return env, params
+
+
+def validate_params(p: EnvParams) -> None:
+    """Refuse parameter sets the world cannot honour, naming the field and the allowed range."""
+    def need(ok, msg):
+        if not ok:
+            raise ValueError(msg)
+    need(p.resolution > 0, f"resolution={p.resolution}: must be > 0")
+    need(p.robot_radius > 0, f"robot_radius={p.robot_radius}: must be > 0")
+    need(0 < p.step_length <= 2 * p.robot_radius + p.resolution,
+         f"step_length={p.step_length}: must be in (0, 2*robot_radius + resolution = "
+         f"{2 * p.robot_radius + p.resolution}] so a step cannot tunnel through a one-cell wall")
+    need(0 <= p.min_range < p.max_range, f"min_range={p.min_range}, max_range={p.max_range}: need 0 <= min_range < max_range")
+    need(0 <= p.d_col < p.d_cozy <= p.max_range,
+         f"d_col={p.d_col}, d_cozy={p.d_cozy}, max_range={p.max_range}: need 0 <= d_col < d_cozy <= max_range (eq. 5.14)")
+    need(p.d_win > 0, f"d_win={p.d_win}: must be > 0")
+    need(p.max_steps >= 1, f"max_steps={p.max_steps}: must be >= 1")
+    need(0 <= p.sensor_dropout < 1, f"sensor_dropout={p.sensor_dropout}: must be in [0, 1)")

@@ -1,0 +1,90 @@
+"""The 9-ray infrared range sensor model (thesis §4.5, eq. 5.13; SPEC §1 "Sensors").
+
+Ray i points at heading ``theta + 40°·i``. Each ray returns the exact distance from the
+robot's rim to the first wall, object or disc, capped at ``R`` (``max_range``), and the label
+of what it hit (0 when nothing is within range). Noise, dropout and the Robotino IR response
+are optional and static in ``EnvParams``.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav import geometry
+from jaxnav.types import NUM_RAYS, OBJECT, RAY_SPACING_DEG, WALL, Discs, EnvParams, Map
+
+RAY_OFFSETS = jnp.deg2rad(jnp.arange(NUM_RAYS, dtype=jnp.float32) * RAY_SPACING_DEG)  # [9]
+_OFF_COS, _OFF_SIN = jnp.cos(RAY_OFFSETS), jnp.sin(RAY_OFFSETS)
+
+
+def ray_directions(theta: jax.Array) -> jax.Array:
+    """Unit directions [9, 2] of the rays: one sin/cos, then rotations of the fixed offsets."""
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    return jnp.stack([c * _OFF_COS - s * _OFF_SIN, s * _OFF_COS + c * _OFF_SIN], axis=-1)
+
+# Robotino IR (Sharp GP2D120-like) response: volts = A / (d + B), reliable 0.04-0.30 m.
+IR_A, IR_B = 0.4, 0.02  # in robotino mode ``sensor_noise`` is the std in volts
+
+
+def map_size(m: Map, resolution) -> jax.Array:
+    """Map extent [2] = (W, H) in metres."""
+    h, w = m.grid.shape[-2:]
+    return jnp.array([w, h], jnp.float32) * resolution
+
+
+def cast(o: jax.Array, d: jax.Array, m: Map, discs: Discs, params: EnvParams, grid_dda: int = 0):
+    """Exact centre-to-hit distance [n] and hit label [n] of rays from ``o`` along ``d`` [n, 2].
+
+    ``grid_dda > 0`` traverses the grid cell by cell (Amanatides–Woo, that many cells per ray)
+    instead of the analytic box test; both are exact and agree (tests/test_geometry.py).
+    """
+    size = map_size(m, params.resolution)
+    t_border = geometry.ray_border(o, d, size)
+    if grid_dda:
+        t_map, l_map = jax.vmap(lambda di: geometry.ray_grid(m.grid, params.resolution, o, di, grid_dda))(d)
+        t_map = jnp.minimum(t_map, t_border)
+        l_map = jnp.where(t_map >= t_border, WALL, l_map)
+    else:
+        t_box = geometry.ray_boxes(o, d, m.boxes, m.box_valid)
+        t_all = jnp.concatenate([t_box, t_border[:, None]], axis=-1)
+        labels = jnp.concatenate([m.box_label.astype(jnp.int32), jnp.array([WALL], jnp.int32)])
+        t_map, l_map = geometry.first_hit(t_all, labels)
+    if discs.pos.shape[0] > 0:
+        t_disc = jnp.min(geometry.ray_discs(o, d, discs.pos, discs.radius, discs.active), axis=-1)
+        l_map = jnp.where(t_disc < t_map, OBJECT, l_map)
+        t_map = jnp.minimum(t_map, t_disc)
+    return t_map, l_map
+
+
+def sense(key: jax.Array, pos: jax.Array, theta: jax.Array, m: Map, discs: Discs, params: EnvParams,
+          grid_dda: int = 0) -> tuple[jax.Array, jax.Array]:
+    """The 9 readings (metres from the rim, in [min_range, R]) and hit labels (0 = nothing in range)."""
+    d = ray_directions(theta)
+    t, lab = cast(pos, d, m, discs, params, grid_dda)
+    dist = jnp.clip(t - params.robot_radius, 0.0, params.max_range)
+    in_range = t - params.robot_radius < params.max_range
+    lab = jnp.where(in_range, lab, 0)
+    if params.sensor_noise > 0.0 or params.sensor_dropout > 0.0 or params.ir_robotino:
+        k_noise, k_drop = jax.random.split(key)
+        if params.ir_robotino:
+            volts = IR_A / (dist + IR_B)
+            volts = volts + params.sensor_noise * jax.random.normal(k_noise, (NUM_RAYS,))  # noise in volts
+            dist = IR_A / jnp.maximum(volts, 1e-6) - IR_B
+        elif params.sensor_noise > 0.0:
+            dist = dist + params.sensor_noise * params.max_range * jax.random.normal(k_noise, (NUM_RAYS,))
+        if params.sensor_dropout > 0.0:
+            drop = jax.random.bernoulli(k_drop, params.sensor_dropout, (NUM_RAYS,))
+            dist = jnp.where(drop, params.max_range, dist)
+            lab = jnp.where(drop, 0, lab)
+        dist = jnp.clip(dist, 0.0, params.max_range)
+    dist = jnp.maximum(dist, params.min_range)
+    return dist, lab
+
+
+def goal_visible(pos: jax.Array, target: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Array:
+    """I_t of eq. 5.13: the goal is within range of the rim and nothing blocks the line of sight."""
+    delta = target - pos
+    dist = jnp.linalg.norm(delta)
+    d = (delta / jnp.maximum(dist, 1e-9))[None, :]
+    t, _ = cast(pos, d, m, discs, params)
+    return (dist - params.robot_radius <= params.max_range) & (t[0] >= dist)

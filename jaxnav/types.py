@@ -1,0 +1,126 @@
+"""Data types of the jaxnav world: the map, the env parameters and the env state.
+
+Everything is a ``flax.struct`` dataclass so that a batch of maps/robots is one pytree and a
+single ``jax.vmap`` covers thousands of different maps (SPEC §1 "API"; Jumanji keeps the map
+in the state the same way). Shapes are given in the comments: ``H, W`` grid cells, ``K`` boxes,
+``M`` dynamic discs.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+# Cell labels of the occupancy grid (SPEC §1 "Map").
+FREE, WALL, OBJECT = 0, 1, 2
+
+# State properties p_t (thesis eq. 5.14), in the order the SPEC ranks them.
+SS, CS, DS, WS, FS = 0, 1, 2, 3, 4
+PROPERTY_NAMES = ("SS", "CS", "DS", "WS", "FS")
+
+# Actions (thesis eq. 5.12): turn (degrees, + = left/counter-clockwise), then step.
+ACTION_NAMES = ("F", "L30", "L45", "L60", "R30", "R45", "R60", "B")
+ACTION_TURNS_DEG = (0.0, 30.0, 45.0, 60.0, -30.0, -45.0, -60.0, 0.0)
+ACTION_STEP_SIGN = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, -1.0)
+NUM_ACTIONS = 8
+
+NUM_RAYS = 9
+RAY_SPACING_DEG = 40.0
+
+
+@struct.dataclass
+class Map:
+    """One navigation map: an occupancy grid plus the same obstacles as a box list.
+
+    ``boxes`` are axis-aligned rectangles in metres whose union is exactly the set of occupied
+    grid cells (every box edge lies on a cell edge), so ray tests against the boxes are exact
+    grid traversals (SPEC §5: analytic tests against a compact rectangle list). The area outside
+    the grid counts as wall.
+    """
+
+    grid: jax.Array  # int8 [H, W]: FREE / WALL / OBJECT, row = y index, column = x index
+    boxes: jax.Array  # float32 [4, K]: rows x_min, y_min, x_max, y_max (m); structure-of-arrays
+    box_label: jax.Array  # int8 [K]: WALL or OBJECT
+    box_valid: jax.Array  # bool [K]: padding boxes are False
+    start: jax.Array  # float32 [2]: start position (m)
+    goal: jax.Array  # float32 [2]: goal position (m)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.grid.shape[-2], self.grid.shape[-1]
+
+
+@struct.dataclass
+class Discs:
+    """Dynamic obstacles: moving discs (label OBJECT) that bounce off walls (SPEC §1)."""
+
+    pos: jax.Array  # float32 [M, 2]
+    vel: jax.Array  # float32 [M, 2] (m per step)
+    radius: jax.Array  # float32 [M]
+    active: jax.Array  # bool [M]
+
+
+@struct.dataclass
+class EnvParams:
+    """Parameters of the world; every threshold of thesis eq. 5.14 / Table 5.1 is a field.
+
+    Flags and noise levels are static (``pytree_node=False``): they choose code paths at trace
+    time, so the noiseless fast path computes no noise. Distances are in metres and measured from the robot's rim (clearance), except ``d_win``
+    which is the distance from the robot's centre to the goal.
+    """
+
+    resolution: float = 1.0  # metres per grid cell
+    robot_radius: float = 0.5  # r
+    step_length: float = 1.0  # one forward/backward step (m)
+    max_range: float = 6.0  # R: sensor range, also d_bou (SS/CS border)
+    min_range: float = 0.0  # readings below this fold to it (robotino IR: 0.04 m)
+    d_col: float = 0.05  # FS: clearance <= d_col
+    d_cozy: float = 2.0  # DS: clearance < d_cozy
+    d_warn: float = 1.0  # warning distance of Table 5.1 (m; compared in step lengths)
+    d_win: float = 2.0  # WS: centre-to-goal distance <= d_win
+    max_steps: int = 1000  # truncation
+    round_trip: bool = struct.field(pytree_node=False, default=False)  # thesis §5.4: goal, then back to the start
+    safe_rule: bool = struct.field(pytree_node=False, default=True)  # thesis §5.3.6: the goal-seeking rule acts in SS
+    # Sensor model.
+    sensor_noise: float = struct.field(pytree_node=False, default=0.0)  # std of additive range noise, as a fraction of R
+    sensor_dropout: float = struct.field(pytree_node=False, default=0.0)  # probability that a ray returns nothing (reads R)
+    ir_robotino: bool = struct.field(pytree_node=False, default=False)  # non-linear IR response (voltage ~ 1/d) with noise in volts
+    # Motion model (wheel slip, thesis §4.5.1).
+    heading_noise: float = struct.field(pytree_node=False, default=0.0)  # std of the executed turn error (rad)
+    step_noise: float = struct.field(pytree_node=False, default=0.0)  # std of the executed step, as a fraction of step_length
+    # Dynamic obstacles.
+    disc_speed: float = 0.0  # |v| of each disc (m per step); 0 = static discs
+    disc_radius: float = 1.0
+
+
+@struct.dataclass
+class EnvState:
+    """Env state of one robot on one map. The map is part of the state (Jumanji style)."""
+
+    map: Map
+    discs: Discs
+    pos: jax.Array  # float32 [2]
+    theta: jax.Array  # float32 []: heading (rad)
+    leg: jax.Array  # int32 []: 0 outbound, 1 return leg (round trip)
+    time: jax.Array  # int32 []: steps in this episode
+    prop: jax.Array  # int32 []: state property p_t (SS..FS)
+    clearance: jax.Array  # float32 []: d_ro at time t (m, from the rim)
+    path_length: jax.Array  # float32 []: metres travelled this episode
+    turning: jax.Array  # float32 []: |radians| turned this episode
+    disc_init: Discs  # discs at the episode start (restored on auto-reset)
+    start_theta: jax.Array  # float32 []: heading at the episode start (drawn with the map)
+    start_prop: jax.Array  # int32 []: p_t at the episode start
+    start_clearance: jax.Array  # float32 []: d_ro at the episode start
+    reset_obs: jax.Array  # float32 [20]: observation at the episode start (auto-reset cache)
+
+    @property
+    def target(self) -> jax.Array:
+        """Goal of the current leg: the map goal, or the start on the return leg."""
+        return jnp.where(self.leg[..., None] == 0, self.map.goal, self.map.start)
+
+
+def tree_select(pred: Any, on_true: Any, on_false: Any) -> Any:
+    """``lax.select`` over two pytrees of equal structure (gymnax auto-reset idiom)."""
+    return jax.tree.map(lambda a, b: jax.lax.select(jnp.broadcast_to(pred, a.shape), a, b), on_true, on_false)

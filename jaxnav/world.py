@@ -1,0 +1,121 @@
+"""The thesis's rules of the world: motion (eq. 5.12), clearance, the state property
+(eq. 5.14), the reward table (Table 5.1), the goal-seeking safe-state rule (§5.3.6) and the
+moving discs. Pure, unbatched functions of explicit arguments.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav import geometry
+from jaxnav.sensors import map_size
+from jaxnav.types import (ACTION_STEP_SIGN, ACTION_TURNS_DEG, CS, DS, FS, SS, WS, Discs,
+                          EnvParams, Map)
+
+TURNS = jnp.deg2rad(jnp.array(ACTION_TURNS_DEG, jnp.float32))  # [8]
+STEP_SIGN = jnp.array(ACTION_STEP_SIGN, jnp.float32)  # [8]
+FORWARD_ACTIONS = 7  # F, L30..R60 move forward; B (index 7) steps back
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def motion(key: jax.Array, pos: jax.Array, theta: jax.Array, action: jax.Array, params: EnvParams):
+    """Eq. 5.12: turn by the action's angle, then one step (B: one step back, no turn).
+
+    Optional wheel slip (thesis §4.5.1): Gaussian turn error and step-length error.
+    Returns (new pos [2], new heading, |turn| rad, distance moved m).
+    """
+    turn = TURNS[action]
+    step = STEP_SIGN[action] * params.step_length
+    if params.heading_noise > 0.0 or params.step_noise > 0.0:
+        k1, k2 = jax.random.split(key)
+        turn = turn + params.heading_noise * jax.random.normal(k1)
+        step = step * (1.0 + params.step_noise * jax.random.normal(k2))
+    theta = wrap_angle(theta + turn)
+    pos = pos + step * geometry.unit(theta)
+    return pos, theta, jnp.abs(turn), jnp.abs(step)
+
+
+def clearance(pos: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Array:
+    """d_ro: exact distance from the robot's rim to the nearest box, disc or map border (m)."""
+    d_box = jnp.min(geometry.point_box_distance(pos, m.boxes, m.box_valid), initial=geometry.INF)
+    d_border = geometry.point_border_distance(pos, map_size(m, params.resolution))
+    d = jnp.minimum(d_box, d_border)
+    if discs.pos.shape[0] > 0:
+        d = jnp.minimum(d, jnp.min(geometry.point_disc_distance(pos, discs.pos, discs.radius, discs.active)))
+    return d - params.robot_radius
+
+
+def state_property(d_ro: jax.Array, d_rt: jax.Array, params: EnvParams) -> jax.Array:
+    """Eq. 5.14 with SPEC §1's precedence: FS, then WS, then DS, CS, SS (d_bou = R)."""
+    return jnp.select(
+        [d_ro <= params.d_col, d_rt <= params.d_win, d_ro < params.d_cozy, d_ro < params.max_range],
+        [FS, WS, DS, CS], SS).astype(jnp.int32)
+
+
+def reward_table(p_prev: jax.Array, p: jax.Array, d_prev: jax.Array, d: jax.Array, params: EnvParams) -> jax.Array:
+    """Thesis Table 5.1, every row. ``d_prev``/``d`` are d_min at t-1 and t (clearance, m).
+
+    Distances are compared in step lengths (SPEC §1): the drop ``k = round((d_prev - d) / step)``.
+    Rows, first match wins:
+      WS <- any: +1;  FS <- any (the table lists FS <- DS): -1;
+      CS <- SS: 0;  SS <- CS: 0;  CS <- DS: +0.5;  DS <- CS: 0;
+      DS <- DS approaching (k >= 1): k >= 3: -1;  k == 2 and d <= d_warn: -0.5;
+        k >= 2 and d >= d_warn: -0.2;  k == 1 and d <= d_warn: -0.2;
+      unsafe <- unsafe (CS/DS <- CS/DS) evading (k <= -1): crossing out of the warning zone
+        (d_prev < d_warn <= d): +0.6;  already outside it (d_warn <= d_prev): +0.4.
+    Every other transition (the table lists none) gives 0.
+    """
+    k = jnp.round((d_prev - d) / params.step_length)
+    unsafe_prev = (p_prev == CS) | (p_prev == DS)
+    unsafe = (p == CS) | (p == DS)
+    ds_ds = (p_prev == DS) & (p == DS)
+    approach = ds_ds & (k >= 1)
+    evade = unsafe_prev & unsafe & (k <= -1)
+    conds = [
+        p == WS,
+        p == FS,
+        (p_prev == DS) & (p == CS),
+        approach & (k >= 3),
+        approach & (k == 2) & (d <= params.d_warn),
+        approach & (k >= 2) & (d >= params.d_warn),
+        approach & (k == 1) & (d <= params.d_warn),
+        evade & (d_prev < params.d_warn) & (d >= params.d_warn),
+        evade & (d_prev >= params.d_warn),
+    ]
+    values = [1.0, -1.0, 0.5, -1.0, -0.5, -0.2, -0.2, 0.6, 0.4]
+    return jnp.select(conds, values, 0.0).astype(jnp.float32)
+
+
+def goal_seeking_action(pos: jax.Array, theta: jax.Array, target: jax.Array) -> jax.Array:
+    """Thesis §5.3.6 safe-state rule: the forward action whose turn points nearest the goal."""
+    bearing = jnp.arctan2(target[1] - pos[1], target[0] - pos[0])
+    err = jnp.abs(wrap_angle(bearing - (theta + TURNS[:FORWARD_ACTIONS])))
+    return jnp.argmin(err).astype(jnp.int32)
+
+
+def move_discs(discs: Discs, m: Map, params: EnvParams) -> Discs:
+    """Advance each disc one step; a disc that would touch a box or the border bounces back.
+
+    The bounce reflects the velocity component(s) along which the move would collide.
+    """
+    size = map_size(m, params.resolution)
+
+    def blocked(p, r):
+        d_box = jnp.min(geometry.point_box_distance(p, m.boxes, m.box_valid), initial=geometry.INF)
+        return (jnp.minimum(d_box, geometry.point_border_distance(p, size)) < r)
+
+    def one(p, v, r):
+        bx = blocked(p + v * jnp.array([1.0, 0.0]), r)
+        by = blocked(p + v * jnp.array([0.0, 1.0]), r)
+        v = v * jnp.where(jnp.array([bx, by]), -1.0, 1.0)
+        new = p + v
+        ok = ~blocked(new, r)
+        return jnp.where(ok, new, p), v
+
+    pos, vel = jax.vmap(one)(discs.pos, discs.vel, discs.radius)
+    return discs.replace(pos=jnp.where(discs.active[:, None], pos, discs.pos),
+                         vel=jnp.where(discs.active[:, None], vel, discs.vel))
