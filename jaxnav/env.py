@@ -150,7 +150,12 @@ class NavEnv:
         d_ro = world.clearance(pos, state.map, discs, params)
         d_rt = jnp.linalg.norm(state.target - pos)
         prop = world.state_property(d_ro, d_rt, params)
-        reward = world.reward_table(state.prop, prop, state.clearance, d_ro, params)
+        if params.reward == "thesis":
+            reward = world.reward_table(state.prop, prop, state.clearance, d_ro, params)
+        else:
+            reward = world.sparse_reward(prop)
+        d_rt_prev = jnp.linalg.norm(state.target - state.pos)
+        reward = reward + params.progress_weight * (d_rt_prev - d_rt) / params.step_length
         reached = prop == WS
         if params.round_trip:
             success = reached & (state.leg == 1)

@@ -116,4 +116,6 @@ def validate_params(p: EnvParams) -> None:
          f"d_col={p.d_col}, d_cozy={p.d_cozy}, max_range={p.max_range}: need 0 <= d_col < d_cozy <= max_range (eq. 5.14)")
     need(p.d_win > 0, f"d_win={p.d_win}: must be > 0")
     need(p.max_steps >= 1, f"max_steps={p.max_steps}: must be >= 1")
+    need(p.reward in ("thesis", "sparse"), f"reward={p.reward!r}: allowed values are 'thesis', 'sparse'")
+    need(p.progress_weight >= 0, f"progress_weight={p.progress_weight}: must be >= 0")
     need(0 <= p.sensor_dropout < 1, f"sensor_dropout={p.sensor_dropout}: must be in [0, 1)")

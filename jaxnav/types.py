@@ -82,6 +82,8 @@ class EnvParams:
     d_win: float = 2.0  # WS: centre-to-goal distance <= d_win
     max_steps: int = 1000  # truncation
     round_trip: bool = struct.field(pytree_node=False, default=False)  # thesis §5.4: goal, then back to the start
+    reward: str = struct.field(pytree_node=False, default="thesis")  # "thesis" (Table 5.1) or "sparse" (+1 WS, -1 FS)
+    progress_weight: float = 0.0  # extra reward per step length of progress toward the goal (0 = none)
     safe_rule: bool = struct.field(pytree_node=False, default=True)  # thesis §5.3.6: the goal-seeking rule acts in SS
     # Sensor model.
     sensor_noise: float = struct.field(pytree_node=False, default=0.0)  # std of additive range noise, as a fraction of R

@@ -90,6 +90,11 @@ def reward_table(p_prev: jax.Array, p: jax.Array, d_prev: jax.Array, d: jax.Arra
     return jnp.select(conds, values, 0.0).astype(jnp.float32)
 
 
+def sparse_reward(p: jax.Array) -> jax.Array:
+    """The sparse alternative to Table 5.1 (ablation): +1 on WS, -1 on FS, 0 otherwise."""
+    return jnp.where(p == WS, 1.0, jnp.where(p == FS, -1.0, 0.0)).astype(jnp.float32)
+
+
 def goal_seeking_action(pos: jax.Array, theta: jax.Array, target: jax.Array) -> jax.Array:
     """Thesis §5.3.6 safe-state rule: the forward action whose turn points nearest the goal."""
     bearing = jnp.arctan2(target[1] - pos[1], target[0] - pos[0])

@@ -7,6 +7,8 @@ implies connected on the exact grid, and a rejected map is only ever a false ala
 """
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -134,7 +136,7 @@ def bfs_distance(free: jax.Array, goal_cell: jax.Array, max_iters: int, diagonal
     dist0 = jnp.where(free, dist0, inf)
     moves = [(dy, dx, 1.0) for dy, dx in _CROSS]
     if diagonal:
-        moves += [(dy, dx, float(jnp.sqrt(2.0))) for dy in (1, -1) for dx in (1, -1)]
+        moves += [(dy, dx, math.sqrt(2.0)) for dy in (1, -1) for dx in (1, -1)]
 
     def shift_f(a, dy, dx):
         pad = jnp.pad(a, 1, constant_values=jnp.inf)

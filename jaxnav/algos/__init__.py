@@ -1,0 +1,1 @@
+"""Learners and planners, each ``make_train(config) -> train(key)`` (PureJaxRL style)."""

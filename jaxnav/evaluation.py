@@ -1,0 +1,114 @@
+"""Evaluation of any policy on a seeded held-out map set (SPEC §3).
+
+Per episode: success, collision, timeout, path length, SPL (success × L* / max(L, L*)), steps
+and energy (distance + robot radius × |turning|). The optimal length L* is the exact
+8-connected grid shortest path (no corner cutting) on the grid with obstacles grown by the
+robot radius, from the start cell to the goal cell (``connectivity.bfs_distance``).
+Held-out maps come from their own key stream (``heldout_keys``), apart from training's.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.generators.connectivity import bfs_distance, inflate, world_to_cell
+
+HELDOUT_STREAM = 0x4E41565F  # "NAV_": training keys never fold this in
+
+
+def heldout_keys(seed: int, n: int) -> jax.Array:
+    """Keys of the held-out maps: a stream disjoint from the training keys of any seed."""
+    return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), HELDOUT_STREAM), n)
+
+
+def optimal_length(m, resolution: float, robot_radius: float, target=None) -> jax.Array:
+    """L* (m) from the map's start to ``target`` (default: its goal); ``inf`` if unreachable."""
+    target = m.goal if target is None else target
+    cells = int(math.ceil(robot_radius / resolution - 1e-9))
+    free = ~inflate(m.grid != 0, cells)
+    g = world_to_cell(target, resolution)
+    s = world_to_cell(m.start, resolution)
+    h, w = free.shape
+    free = free.at[g[0], g[1]].set(True).at[s[0], s[1]].set(True)
+    dist = bfs_distance(free, g, max_iters=h * w)
+    return dist[s[0], s[1]] * resolution
+
+
+def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0):
+    """Run ``policy(obs [N,20], state [N]) -> actions [N]`` until each robot's first episode ends.
+
+    Returns per-robot first-episode statistics and, for the first ``record`` robots, their
+    positions [record, max_steps + 1, 2] (frozen after the episode ends).
+    """
+    n = obs.shape[0]
+
+    def body(carry, k):
+        obs, state, fin, out = carry
+        a = policy(obs, state)
+        obs2, state2, r, term, trunc, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            jax.random.split(k, n), state, a, params)
+        done = (term | trunc) & ~fin
+        out = {name: jnp.where(done, info[src], out[name]) for name, src in
+               (("success", "success"), ("collision", "collision"), ("timeout", "timeout"),
+                ("path_length", "path_length"), ("energy", "energy"), ("steps", "steps"))}
+        pos = jnp.where((fin | done)[:, None], carry[1].pos, state2.pos)
+        fin = fin | done
+        return (obs2, state2, fin, out), pos[:record]
+
+    zero_f = jnp.zeros((n,), jnp.float32)
+    zero_b = jnp.zeros((n,), bool)
+    out0 = {"success": zero_b, "collision": zero_b, "timeout": zero_b, "path_length": zero_f, "energy": zero_f,
+            "steps": jnp.zeros((n,), jnp.int32)}
+    (obs, state_end, fin, out), traj = jax.lax.scan(body, (obs, state, zero_b, out0), jax.random.split(key, max_steps))
+    traj = jnp.concatenate([state.pos[None, :record], traj], axis=0).transpose(1, 0, 2)
+    out["finished"] = fin
+    return out, traj
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a proportion k/n."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def mean_ci(x) -> tuple[float, float, float]:
+    """Mean and its 95% normal-approximation interval."""
+    x = np.asarray(x, np.float64)
+    if x.size == 0:
+        return (float("nan"),) * 3
+    m = float(x.mean())
+    h = 1.96 * float(x.std(ddof=1)) / math.sqrt(x.size) if x.size > 1 else 0.0
+    return m, m - h, m + h
+
+
+def summarize(out: dict, l_opt) -> dict:
+    """Rates with Wilson CIs, SPL and path statistics from ``rollout`` outputs."""
+    out = {k: np.asarray(v) for k, v in out.items()}
+    l_opt = np.asarray(l_opt, np.float64)
+    n = int(out["success"].size)
+    res = {"n_episodes": n}
+    for k in ("success", "collision", "timeout"):
+        c = int(out[k].sum())
+        lo, hi = wilson(c, n)
+        res[k] = {"rate": c / n, "ci95": [lo, hi], "count": c}
+    succ = out["success"].astype(bool)
+    length = out["path_length"].astype(np.float64)
+    ok = np.isfinite(l_opt) & (l_opt > 0)
+    spl = np.where(succ & ok, np.where(ok, l_opt, 0) / np.maximum(np.where(ok, l_opt, 1), length), 0.0)
+    m, lo, hi = mean_ci(spl[ok])
+    res["spl"] = {"mean": m, "ci95": [lo, hi], "maps_with_optimum": int(ok.sum())}
+    for k, arr in (("path_length", length), ("steps", out["steps"]), ("energy", out["energy"])):
+        m, lo, hi = mean_ci(np.asarray(arr, np.float64)[succ]) if succ.any() else (float("nan"),) * 3
+        res[k + "_successful"] = {"mean": m, "ci95": [lo, hi]}
+    m, lo, hi = mean_ci(l_opt[ok])
+    res["optimal_length"] = {"mean": m, "ci95": [lo, hi]}
+    return res

@@ -1,0 +1,1 @@
+"""What the drivers share: checkpoints, metrics files, the chunked training loop."""

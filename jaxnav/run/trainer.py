@@ -1,0 +1,161 @@
+"""The chunked training driver shared by ``train.py`` and the tests.
+
+Training is one jitted ``lax.scan`` per chunk of update steps (``NNQL.run``); this loop only
+runs chunks, shows progress, appends metrics, saves Orbax checkpoints and the figures.
+Interrupt (Ctrl-C) saves the last completed chunk before exiting; ``resume`` continues from the
+latest checkpoint and follows the same chunk plan, so the result equals an uninterrupted run.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.algos.nnql import NNQL, NNQLConfig, chunk_plan
+from jaxnav.run import checkpoint, files
+
+ALGOS = {"nnql": (NNQL, NNQLConfig)}
+
+
+def make_algo(algo: str, config_dict: dict):
+    if algo not in ALGOS:
+        raise ValueError(f"algo={algo!r}: allowed values are {', '.join(map(repr, ALGOS))}")
+    cls, cfg_cls = ALGOS[algo]
+    names = {f.name for f in dataclasses.fields(cfg_cls)}
+    unknown = sorted(set(config_dict) - names)
+    if unknown:
+        raise ValueError(f"config fields {unknown} are not {cfg_cls.__name__} fields ({sorted(names)})")
+    return cls(cfg_cls(**config_dict))
+
+
+def abstract_state(algo):
+    """Shapes/dtypes of the runner state, for restoring through an abstract tree."""
+    return jax.eval_shape(algo.init, jax.random.PRNGKey(0))
+
+
+def _chunk_row(m, update, env_steps, wall, n_envs, dt):
+    m = jax.tree.map(np.asarray, m)
+    ep = int(m["episodes"].sum())
+    row = {
+        "update": int(update), "env_steps": int(env_steps), "wall_time": round(wall, 3),
+        "episodes": ep, "successes": int(m["successes"].sum()), "collisions": int(m["collisions"].sum()),
+        "timeouts": int(m["timeouts"].sum()),
+        "success_rate": float(m["successes"].sum() / ep) if ep else None,
+        "mean_return": float(m["return_sum"].sum() / ep) if ep else None,
+        "loss": float(m["loss"].mean()), "explore": float(m["explore"][-1]),
+        "safe_fraction": float(m["safe_fraction"].mean()),
+        "steps_per_s": float(n_envs * len(m["loss"]) / dt) if dt > 0 else None,
+    }
+    return row
+
+
+def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, checkpoint_every: int = 4,
+          resume: bool = False, progress: bool = True, stop_after: int | None = None, plots: bool = True):
+    """Train into ``run_dir``; returns the final runner state.
+
+    ``stop_after`` (update steps) ends the run early as an interruption would (for tests).
+    """
+    run_dir = Path(run_dir)
+    ckpt_dir = run_dir / "checkpoints"
+    metrics_path = run_dir / "metrics.jsonl"
+    if resume:
+        cfg_file = run_dir / "config.json"
+        if not cfg_file.exists():
+            raise checkpoint.CheckpointError(f"cannot resume {run_dir}: no config.json there")
+        saved = json.loads(cfg_file.read_text())
+        algo_name, config, seed = saved["algo"], saved["config"], saved["seed"]
+        chunk = saved.get("chunk", chunk)
+    algo = make_algo(algo_name, config)
+    cfg = algo.config
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        files.write_json(run_dir / "config.json", {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed,
+                                                    "chunk": chunk, "format_version": checkpoint.FORMAT_VERSION})
+    mngr = checkpoint.manager(ckpt_dir)
+    meta_base = {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed}
+    run_fn = jax.jit(algo.run, static_argnums=1)
+    refresh_fn = jax.jit(algo.refresh_maps)
+    if resume:
+        rs, meta = checkpoint.restore(ckpt_dir, abstract_state(algo))
+        start = int(meta["update"])
+        wall0 = float(meta.get("wall_time", 0.0))
+        files.truncate_metrics(metrics_path, start)
+    else:
+        rs = jax.jit(algo.init)(jax.random.PRNGKey(seed))
+        start, wall0 = 0, 0.0
+        if metrics_path.exists():
+            metrics_path.unlink()
+    end = cfg.num_updates if stop_after is None else min(cfg.num_updates, stop_after)
+    plan = chunk_plan(cfg, start, end - start, chunk)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.num_updates, initial=start, unit="upd", dynamic_ncols=True,
+                   desc=f"{algo_name} {cfg.env}")
+    t_start = time.time()
+    update = start
+    n_chunks = 0
+    try:
+        for length, refresh in plan:
+            t0 = time.time()
+            if refresh:
+                rs = refresh_fn(rs)
+            new_rs, m = run_fn(rs, length)
+            jax.block_until_ready(new_rs)
+            rs, update = new_rs, update + length
+            n_chunks += 1
+            dt = time.time() - t0
+            row = _chunk_row(m, update, update * cfg.n_envs, wall0 + time.time() - t_start, cfg.n_envs, dt)
+            files.append_metrics(metrics_path, row)
+            if bar is not None:
+                bar.update(length)
+                bar.set_postfix(sps=f"{row['steps_per_s']:,.0f}", succ=f"{row['success_rate'] or 0:.2f}",
+                                explore=f"{row['explore']:.4f}")
+            if n_chunks % checkpoint_every == 0 or update == end:
+                checkpoint.save(mngr, update, rs, dict(meta_base, update=update, env_steps=update * cfg.n_envs,
+                                                       wall_time=wall0 + time.time() - t_start))
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.close()
+        print(f"\ninterrupted: saving a checkpoint at update {update} in {ckpt_dir}")
+        checkpoint.save(mngr, update, rs, dict(meta_base, update=update, env_steps=update * cfg.n_envs,
+                                               wall_time=wall0 + time.time() - t_start))
+        mngr.close()
+        raise
+    if bar is not None:
+        bar.close()
+    mngr.close()
+    if plots:
+        write_training_plots(run_dir)
+    return rs, algo
+
+
+def write_training_plots(run_dir) -> list[Path]:
+    """Thesis Fig. 5.3 (successful episodes per 50 episodes) and Fig. 5.4 (return and exploration)."""
+    from jaxnav import viewer
+
+    run_dir = Path(run_dir)
+    rows = [r for r in files.read_metrics(run_dir / "metrics.jsonl") if r.get("episodes")]
+    if not rows:
+        return []
+    episodes = np.cumsum([r["episodes"] for r in rows])
+    per50 = np.array([50.0 * r["successes"] / r["episodes"] for r in rows])
+    ret = np.array([r["mean_return"] for r in rows])
+    explore = np.array([r["explore"] for r in rows])
+    cfg = json.loads((run_dir / "config.json").read_text())["config"]
+    name = "temperature T" if cfg.get("exploration", "boltzmann") == "boltzmann" else "epsilon"
+    out = [
+        viewer.plot_curves_png(run_dir / "fig5_3_successes_per_50_episodes.png", episodes,
+                               {"successful episodes per 50": per50}, "episodes (all robots)",
+                               "successful episodes per 50", title="Fig. 5.3: effective learning episodes"),
+        viewer.plot_curves_png(run_dir / "fig5_4_reward_and_exploration.png", episodes,
+                               {"mean episode return": ret}, "episodes (all robots)", "return",
+                               title="Fig. 5.4: reward and exploration per episode", twin={name: explore},
+                               twin_label=name),
+    ]
+    return [Path(p) for p in out]
