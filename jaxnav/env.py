@@ -129,11 +129,10 @@ class NavEnv:
     # -- observation ------------------------------------------------------------------------
     def observation(self, key: jax.Array, state: EnvState, params: EnvParams) -> jax.Array:
         """The 20-value state vector of eq. 5.13 (see the module docstring)."""
-        dist, lab = sensors.sense(key, state.pos, state.theta, state.map, state.discs, params,
-                                  grid_dda=self.dda_cells)
         target = state.target
+        dist, lab, i = sensors.sense_all(key, state.pos, state.theta, target, state.map, state.discs, params,
+                                         grid_dda=self.dda_cells)
         v = target_sector(state.pos, state.theta, target)
-        i = sensors.goal_visible(state.pos, target, state.map, state.discs, params)
         return jnp.concatenate([
             dist / params.max_range,
             (v.astype(jnp.float32) / (NUM_RAYS - 1))[None],

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.generators.connectivity import bfs_distance, inflate, world_to_cell
+from jaxnav.generators.connectivity import fast_distance, inflate, world_to_cell
 
 HELDOUT_STREAM = 0x4E41565F  # "NAV_": training keys never fold this in
 
@@ -34,7 +34,7 @@ def optimal_length(m, resolution: float, robot_radius: float, target=None) -> ja
     s = world_to_cell(m.start, resolution)
     h, w = free.shape
     free = free.at[g[0], g[1]].set(True).at[s[0], s[1]].set(True)
-    dist = bfs_distance(free, g, max_iters=h * w)
+    dist = fast_distance(free, g)
     return dist[s[0], s[1]] * resolution
 
 

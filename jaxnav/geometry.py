@@ -64,14 +64,18 @@ def ray_discs(o: jax.Array, d: jax.Array, centres: jax.Array, radii: jax.Array, 
 
 
 def first_hit(t: jax.Array, labels: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Nearest hit per ray: t [n, K] and labels [K] -> (distance [n], label [n]).
+    """Nearest hit per ray: t [n, K] (>= 0) and labels [K] (1 wall / 2 object) -> (distance [n], label [n]).
 
-    Labels come from comparisons, not a gather (gathers are slow on the CPU); on a tie the
-    larger label wins.
+    One reduction instead of a min and a label pass: the wall flag rides in the lowest mantissa
+    bit of each distance (non-negative float32 order equals int32 order), so the min carries its
+    label. The distance loses at most one ulp (~1.2e-7 relative). Label 0 where nothing is hit.
     """
-    t_min = jnp.min(t, axis=-1)
-    lab = jnp.max(jnp.where(t <= t_min[:, None], labels[None, :].astype(jnp.int32), 0), axis=-1)
-    return t_min, jnp.where(t_min < INF, lab, 0)
+    bits = jax.lax.bitcast_convert_type(t, jnp.int32)
+    enc = (bits & ~1) | (labels[None, :] == 1).astype(jnp.int32)
+    best = jnp.min(enc, axis=-1)
+    t_min = jax.lax.bitcast_convert_type(best & ~1, jnp.float32)
+    lab = jnp.where((best & 1) == 1, 1, 2)
+    return t_min, jnp.where(t_min < INF, lab, 0).astype(jnp.int32)
 
 
 def point_box_distance(p: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:

@@ -59,8 +59,26 @@ def cast(o: jax.Array, d: jax.Array, m: Map, discs: Discs, params: EnvParams, gr
 def sense(key: jax.Array, pos: jax.Array, theta: jax.Array, m: Map, discs: Discs, params: EnvParams,
           grid_dda: int = 0) -> tuple[jax.Array, jax.Array]:
     """The 9 readings (metres from the rim, in [min_range, R]) and hit labels (0 = nothing in range)."""
+    dist, lab, _ = sense_all(key, pos, theta, None, m, discs, params, grid_dda)
+    return dist, lab
+
+
+def sense_all(key: jax.Array, pos: jax.Array, theta: jax.Array, target, m: Map, discs: Discs,
+              params: EnvParams, grid_dda: int = 0):
+    """The 9 readings and labels, plus I_t (goal in range and in sight) when ``target`` is given.
+
+    The line-of-sight ray to the goal is cast in the same batch as the 9 sensor rays.
+    """
     d = ray_directions(theta)
+    if target is not None:
+        delta = target - pos
+        goal_dist = jnp.linalg.norm(delta)
+        d = jnp.concatenate([d, (delta / jnp.maximum(goal_dist, 1e-9))[None, :]], axis=0)
     t, lab = cast(pos, d, m, discs, params, grid_dda)
+    visible = None
+    if target is not None:
+        visible = (goal_dist - params.robot_radius <= params.max_range) & (t[NUM_RAYS] >= goal_dist)
+        t, lab = t[:NUM_RAYS], lab[:NUM_RAYS]
     dist = jnp.clip(t - params.robot_radius, 0.0, params.max_range)
     in_range = t - params.robot_radius < params.max_range
     lab = jnp.where(in_range, lab, 0)
@@ -78,7 +96,7 @@ def sense(key: jax.Array, pos: jax.Array, theta: jax.Array, m: Map, discs: Discs
             lab = jnp.where(drop, 0, lab)
         dist = jnp.clip(dist, 0.0, params.max_range)
     dist = jnp.maximum(dist, params.min_range)
-    return dist, lab
+    return dist, lab, visible
 
 
 def goal_visible(pos: jax.Array, target: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Array:

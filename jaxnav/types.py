@@ -123,6 +123,23 @@ class EnvState:
         return jnp.where(self.leg[..., None] == 0, self.map.goal, self.map.start)
 
 
+BOX_MULTIPLE = 8  # box lists are padded to a multiple of the CPU's SIMD width (8 float32 lanes)
+
+
+def pad_boxes(m: Map, multiple: int = BOX_MULTIPLE) -> Map:
+    """``m`` with its box list padded by invalid boxes to a multiple of ``multiple`` (vectorizes
+    the ray tests: K = 30 runs ~25% slower than K = 32 on the CPU)."""
+    k = m.boxes.shape[-1]
+    pad = (-k) % multiple
+    if pad == 0:
+        return m
+    lead = m.boxes.shape[:-2]
+    return m.replace(
+        boxes=jnp.concatenate([m.boxes, jnp.zeros(lead + (4, pad), m.boxes.dtype)], axis=-1),
+        box_label=jnp.concatenate([m.box_label, jnp.zeros(lead + (pad,), m.box_label.dtype)], axis=-1),
+        box_valid=jnp.concatenate([m.box_valid, jnp.zeros(lead + (pad,), bool)], axis=-1))
+
+
 def tree_select(pred: Any, on_true: Any, on_false: Any) -> Any:
     """``lax.select`` over two pytrees of equal structure (gymnax auto-reset idiom)."""
     return jax.tree.map(lambda a, b: jax.lax.select(jnp.broadcast_to(pred, a.shape), a, b), on_true, on_false)

@@ -159,3 +159,173 @@ def bfs_distance(free: jax.Array, goal_cell: jax.Array, max_iters: int, diagonal
 
     dist, _, _ = jax.lax.while_loop(lambda c: c[1] & (c[2] < max_iters), body, (dist0, jnp.bool_(True), jnp.int32(0)))
     return dist
+
+
+_SQRT2 = math.sqrt(2.0)
+_MOVES8 = [(dy, dx, 1.0) for dy, dx in _CROSS] + [(dy, dx, _SQRT2) for dy in (1, -1) for dx in (1, -1)]
+
+
+def _jacobi_step(dist: jax.Array, free: jax.Array) -> jax.Array:
+    """One ``bfs_distance`` relaxation (all 8 moves, all cells at once) of [H, W, *batch] arrays."""
+    h, w = free.shape[:2]
+    padw = [(1, 1), (1, 1)] + [(0, 0)] * (free.ndim - 2)
+    pad_d = jnp.pad(dist, padw, constant_values=jnp.inf)
+    pad_f = jnp.pad(free, padw, constant_values=False)
+
+    def at(a, dy, dx):  # a[y - dy, x - dx]
+        return a[1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
+
+    best = dist
+    for dy, dx, c in _MOVES8:
+        cand = at(pad_d, dy, dx) + jnp.float32(c)
+        if dy and dx:
+            cand = jnp.where(at(pad_f, dy, 0) & at(pad_f, 0, dx), cand, jnp.inf)
+        best = jnp.minimum(best, cand)
+    return jnp.where(free, best, jnp.inf)
+
+
+def _ax0_shift(a: jax.Array, off: int, fill) -> jax.Array:
+    """a[x + off] along axis 0 (static ``off``), ``fill`` shifted in."""
+    edge = jnp.full((abs(off),) + a.shape[1:], fill, a.dtype)
+    return jnp.concatenate([a[off:], edge]) if off > 0 else jnp.concatenate([edge, a[:off]])
+
+
+def _row_relax(v: jax.Array, f: jax.Array) -> jax.Array:
+    """Exact in-row distance transform along axis 0 of a row [W, *batch]:
+    v[x] <- min over y in x's run of free cells of v[y] + |x - y| (v is inf off ``f``).
+
+    Hillis–Steele doubling, both directions at once: after the level of stride s every offset
+    |x - y| < 2s is covered; ``ok`` [x] says cells x - s .. x are all free, so no jump crosses an
+    obstacle. One level per trip of a ``fori_loop`` (through a ``switch`` on static strides):
+    unrolled, XLA fuses the shifted reads of every earlier level into each later one and
+    recomputes them (exponential work); dynamic-offset slices are ~3x slower on CPU.
+    """
+    w = v.shape[0]
+    if w == 1:
+        return v
+    levels = (w - 1).bit_length()
+
+    def level(s):
+        def run(carry):
+            v, ok = carry
+            sf = jnp.float32(s)
+            left = jnp.where(ok, _ax0_shift(v, -s, jnp.inf) + sf, jnp.inf)
+            right = jnp.where(_ax0_shift(ok, s, False), _ax0_shift(v, s, jnp.inf) + sf, jnp.inf)
+            return jnp.minimum(v, jnp.minimum(left, right)), ok & _ax0_shift(ok, -s, False)
+        return run
+
+    branches = [level(1 << k) for k in range(levels)]
+    ok = f & _ax0_shift(f, -1, False)
+    return jax.lax.fori_loop(0, levels, lambda k, c: jax.lax.switch(k, branches, c), (v, ok))[0]
+
+
+def _raster_sweep(dist: jax.Array, free: jax.Array, reverse) -> jax.Array:
+    """One Gauss–Seidel half-sweep over the rows of [H, W, *batch] arrays, top to bottom (or bottom
+    to top when ``reverse``): each row first takes the moves from the neighbour row already swept —
+    straight (cost 1) and diagonal (sqrt 2, only when both side cells are free) — then the exact
+    in-row transform. Every value written is the cost of a real path, or the old value."""
+    sq2 = jnp.float32(_SQRT2)
+
+    def step(carry, row):
+        pd, pf = carry            # swept distances / free mask of the neighbour row
+        d, f = row
+        v = jnp.minimum(d, pd + jnp.float32(1.0))
+        v = jnp.minimum(v, jnp.where(pf & _ax0_shift(f, -1, False), _ax0_shift(pd, -1, jnp.inf) + sq2, jnp.inf))
+        v = jnp.minimum(v, jnp.where(pf & _ax0_shift(f, 1, False), _ax0_shift(pd, 1, jnp.inf) + sq2, jnp.inf))
+        v = _row_relax(jnp.where(f, v, jnp.inf), f)
+        return (v, f), v
+
+    init = (jnp.full(dist.shape[1:], jnp.inf, dist.dtype), jnp.zeros(free.shape[1:], bool))
+    return jax.lax.cond(reverse,
+                        lambda: jax.lax.scan(step, init, (dist, free), reverse=True)[1],
+                        lambda: jax.lax.scan(step, init, (dist, free))[1])
+
+
+def _settle(dist: jax.Array, free: jax.Array, max_rounds: int) -> jax.Array:
+    """Half-sweeps, alternately down and up, until one after the first changes nothing, or
+    ``max_rounds`` rounds (2 half-sweeps each); then Jacobi steps while anything still changes
+    (none at all when the sweeps settled).
+
+    Why a still half-sweep (say down) proves the fixpoint: it left every row unchanged, so each
+    row already satisfies its straight and diagonal inequalities from the row above and the unit
+    in-row ones (the first doubling level is exactly those); the half-sweep before it (up) left
+    every row no higher than its candidates from the row below, computed in float32 exactly as a
+    Jacobi step computes them, and no value changed since. So all 8 Bellman inequalities hold:
+    a ``bfs_distance`` step would change nothing.
+    """
+    h, w = free.shape[:2]
+
+    def body(c):
+        d, up, _, it = c
+        new = _raster_sweep(d, free, up)
+        return new, ~up, jnp.any(new < d), it + 1
+
+    def unsettled(c):
+        return c[2] | (c[3] < 2)
+
+    d, _, changed, it = jax.lax.while_loop(
+        lambda c: unsettled(c) & (c[3] < 2 * max_rounds), body,
+        (dist, jnp.bool_(False), jnp.bool_(True), jnp.int32(0)))
+
+    def j_body(c):
+        d, _, it = c
+        new = _jacobi_step(d, free)
+        return new, jnp.any(new < d), it + 1
+
+    return jax.lax.while_loop(lambda c: c[1] & (c[2] < h * w), j_body,
+                              (d, changed | (it < 2), jnp.int32(0)))[0]
+
+
+def _goal_dist0(free: jax.Array, goal_cell: jax.Array) -> jax.Array:
+    h, w = free.shape
+    dist0 = jnp.full((h, w), jnp.inf, jnp.float32).at[goal_cell[0], goal_cell[1]].set(0.0)
+    return jnp.where(free, dist0, jnp.inf)
+
+
+def fast_distance(free: jax.Array, goal_cell: jax.Array, max_rounds: int = 64) -> jax.Array:
+    """``bfs_distance(free, goal_cell, h * w, diagonal=True)`` — same graph, costs, float32 and
+    ``inf`` for unreachable cells — in a few raster sweeps instead of one Jacobi sweep per path cell.
+
+    Gauss–Seidel: a ``lax.scan`` over rows, alternately downwards and upwards; each row is relaxed
+    from the row just swept (straight and, without corner cutting, diagonal moves) and then by an
+    exact in-row distance transform (doubling over runs of free cells), so one half-sweep settles
+    every path monotone in the row index and a round (down + up) absorbs one vertical reversal.
+    It stops at the first half-sweep after the first one that changes nothing — then all 8
+    Bellman inequalities hold in float32, the fixpoint ``bfs_distance`` stops at (see
+    ``_settle``) — or after ``max_rounds`` rounds (static); a grid not settled by then goes on
+    with Jacobi steps until it is, so the result is exact for any ``max_rounds``. Every value
+    ever written is the cost of a real path, so the fixpoint is the shortest-path cost.
+
+    jit- and vmap-able; under ``vmap`` the maps are laid out batch-last (each row sweep works on
+    [W, batch] slabs) and the loops stop once every map has settled.
+    """
+    return _fast_distance_cv(max_rounds)(free, goal_cell)
+
+
+_CV_CACHE: dict = {}
+
+
+def _fast_distance_cv(max_rounds: int):
+    """custom_vmap'd (free, goal_cell) -> dist for a static ``max_rounds``."""
+    max_rounds = int(max_rounds)
+    if max_rounds in _CV_CACHE:
+        return _CV_CACHE[max_rounds]
+
+    @jax.custom_batching.custom_vmap
+    def fd(free, goal_cell):
+        return _settle(_goal_dist0(free, goal_cell), free, max_rounds)
+
+    @fd.def_vmap
+    def fd_vmap(axis_size, in_batched, free, goal_cell):
+        free_b, goal_b = in_batched
+        if not free_b:
+            free = jnp.broadcast_to(free, (axis_size,) + free.shape)
+        if not goal_b:
+            goal_cell = jnp.broadcast_to(goal_cell, (axis_size,) + goal_cell.shape)
+        dist0 = jax.vmap(_goal_dist0)(free, goal_cell)
+        perm = (1, 2, 0) + tuple(range(3, free.ndim))
+        out = _settle(jnp.transpose(dist0, perm), jnp.transpose(free, perm), max_rounds)
+        return jnp.moveaxis(out, 2, 0), True
+
+    _CV_CACHE[max_rounds] = fd
+    return fd

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from jaxnav.generators.connectivity import connected
 from jaxnav.generators.random_obstacles import rasterize
-from jaxnav.types import OBJECT, WALL, Map
+from jaxnav.types import OBJECT, WALL, Map, pad_boxes
 
 
 def spanning_tree(key: jax.Array, nx: int, ny: int) -> tuple[jax.Array, jax.Array]:
@@ -99,7 +99,8 @@ class Lattice:
     @property
     def max_boxes(self) -> int:
         per = 2 if self.mode == "halls" else 1
-        return per * self.n_walls + self.n_objects
+        k = per * self.n_walls + self.n_objects
+        return k + (-k) % 8
 
     def _room_centre(self, i: int, j: int) -> jax.Array:
         lo_x = i * self.cell + (self.wall if i > 0 else 0)
@@ -156,11 +157,11 @@ class Lattice:
 
     def __call__(self, key: jax.Array) -> Map:
         if self.n_objects == 0:  # connected by construction (spanning tree)
-            return self.candidate(key)
+            return pad_boxes(self.candidate(key))
         cands = jax.vmap(self.candidate)(jax.random.split(key, self.tries))
         ok = jax.vmap(lambda m: connected(m.grid, m.start, m.goal, self.resolution, self.robot_radius))(cands)
         m = jax.tree.map(lambda x: x[jnp.argmax(ok)], cands)
         is_obj = m.box_label == OBJECT
         valid = jnp.where(jnp.any(ok), m.box_valid, m.box_valid & ~is_obj)
         grid = jnp.where(jnp.any(ok), m.grid, jnp.where(m.grid == OBJECT, jnp.int8(0), m.grid))
-        return m.replace(box_valid=valid, grid=grid)
+        return pad_boxes(m.replace(box_valid=valid, grid=grid))

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from jaxnav import geometry
 from jaxnav.generators.connectivity import connected
-from jaxnav.types import OBJECT, Map
+from jaxnav.types import OBJECT, Map, pad_boxes
 
 
 def rasterize(boxes_cells: jax.Array, labels: jax.Array, valid: jax.Array, height: int, width: int) -> jax.Array:
@@ -60,7 +60,7 @@ class RandomObstacles:
 
     @property
     def max_boxes(self) -> int:
-        return self.n_max
+        return self.n_max + (-self.n_max) % 8
 
     def candidate(self, key: jax.Array) -> Map:
         """One map with no connectivity guarantee."""
@@ -89,4 +89,4 @@ class RandomObstacles:
         pick = jnp.argmax(ok)
         m = jax.tree.map(lambda x: x[pick], cands)
         any_ok = jnp.any(ok)
-        return m.replace(box_valid=m.box_valid & any_ok, grid=jnp.where(any_ok, m.grid, jnp.int8(0)))
+        return pad_boxes(m.replace(box_valid=m.box_valid & any_ok, grid=jnp.where(any_ok, m.grid, jnp.int8(0))))

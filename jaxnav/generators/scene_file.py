@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.types import FREE, OBJECT, WALL, EnvParams, Map
+from jaxnav.types import FREE, OBJECT, WALL, EnvParams, Map, pad_boxes
 
 FORMAT_VERSION = 1
 CELL_CHARS = {".": FREE, "#": WALL, "o": OBJECT, "S": FREE, "G": FREE}
@@ -264,7 +264,8 @@ class FixedScene:
 
     def __init__(self, scene: str | os.PathLike | SceneData, max_boxes: int | None = None):
         self.scene = scene if isinstance(scene, SceneData) else load_scene(scene, max_boxes)
-        self._map = jax.tree.map(np.asarray, scene_map(self.scene, max_boxes))
+        m = scene_map(self.scene, max_boxes)
+        self._map = jax.tree.map(np.asarray, m if max_boxes is not None else pad_boxes(m))
         self.width, self.height = self.scene.width, self.scene.height  # grid cells
         self.resolution = self.scene.resolution
 

@@ -1,0 +1,143 @@
+"""NNQL learning benchmark (issue: NNQL end to end): how fast the default ``python train.py``
+configuration learns, measured on held-out maps.
+
+Reports the wall time (compile included, from the start) and env steps until the greedy policy
+(Alg. 5.5) reaches 95% success on the held-out set, the greedy success after 500 episodes in
+total (the thesis trained one robot for 500 episodes), the learning curve, and the final
+held-out success/collision/SPL. The learning curve evaluates on ``--curve-maps`` held-out maps
+after every chunk; the 95% time is confirmed on ``--final-maps`` maps.
+
+    python benchmarks/nnql_learning.py                # CPU, the train.py defaults
+    python benchmarks/nnql_learning.py --n-envs 16384 # e.g. on a GPU
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import _machine  # noqa: E402
+from jaxnav import evaluation  # noqa: E402
+from jaxnav.algos.nnql import NNQL, NNQLConfig  # noqa: E402
+
+
+def parse_args(argv=None):
+    d = NNQLConfig()
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="thesis-250")
+    p.add_argument("--n-envs", type=int, default=1024)
+    p.add_argument("--num-updates", type=int, default=4000, help="update steps (train.py default: 4000)")
+    p.add_argument("--chunk", type=int, default=250, help="update steps between curve points")
+    p.add_argument("--curve-maps", type=int, default=256)
+    p.add_argument("--final-maps", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--target", type=float, default=0.95)
+    p.add_argument("--name", default="nnql_learning", help="result file prefix")
+    p.add_argument("--no-save", action="store_true")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    cfg = NNQLConfig(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates, reward="sparse",
+                     progress_weight=0.1)
+    algo = NNQL(cfg)
+    env, params = algo.env, algo.env_params
+
+    def greedy_eval(p, keys):
+        obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+        out, _ = evaluation.rollout(env, params, algo.policy(p), obs, st, jax.random.fold_in(keys[0], 1),
+                                    params.max_steps)
+        return out
+
+    eval_fn = jax.jit(greedy_eval)
+    curve_keys = evaluation.heldout_keys(args.seed, args.curve_maps)
+    final_keys = evaluation.heldout_keys(args.seed, args.final_maps)
+
+    t0 = time.time()
+    run = jax.jit(algo.run, static_argnums=1)
+    rs = jax.jit(algo.init)(jax.random.PRNGKey(args.seed))
+    jax.block_until_ready(rs)
+    curve, train_time, eval_time = [], 0.0, 0.0
+    after500 = None
+    reached = None
+    update = 0
+    # Fine chunks until 500 episodes have been completed, then --chunk.
+    while update < cfg.num_updates:
+        length = 10 if int(rs.episodes) < 500 else min(args.chunk, cfg.num_updates - update)
+        length = min(length, cfg.num_updates - update)
+        ts = time.time()
+        rs, _ = run(rs, length)
+        jax.block_until_ready(rs)
+        train_time += time.time() - ts
+        update += length
+        if int(rs.episodes) < 500 and length == 10:
+            continue
+        te = time.time()
+        out = jax.tree.map(np.asarray, eval_fn(rs.params, curve_keys))
+        eval_time += time.time() - te
+        row = {"update": update, "env_steps": update * cfg.n_envs, "episodes": int(rs.episodes),
+               "train_wall_s": round(train_time, 2), "wall_s_since_start_excl_eval": round(time.time() - t0 - eval_time, 2),
+               "greedy_success": float(out["success"].mean()), "greedy_collision": float(out["collision"].mean())}
+        curve.append(row)
+        print(row, flush=True)
+        if after500 is None:
+            after500 = row
+        if reached is None and row["greedy_success"] >= args.target:
+            full = jax.tree.map(np.asarray, eval_fn(rs.params, final_keys))
+            if full["success"].mean() >= args.target:
+                reached = dict(row, confirmed_success=float(full["success"].mean()),
+                               confirmed_collision=float(full["collision"].mean()))
+    total_wall = time.time() - t0 - eval_time
+    # Final held-out evaluation with SPL.
+    obs, st = jax.vmap(env.reset, in_axes=(0, None))(final_keys, params)
+    out = jax.tree.map(np.asarray, eval_fn(rs.params, final_keys))
+    l_opt = jax.jit(jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution, params.robot_radius)))(st.map)
+    final = evaluation.summarize(out, np.asarray(l_opt))
+    summary = {
+        "config": dataclasses.asdict(cfg),
+        "steps_to_target": reached["env_steps"] if reached else None,
+        "wall_s_to_target_incl_compile": reached["wall_s_since_start_excl_eval"] if reached else None,
+        "target": args.target,
+        "after_500_episodes": after500,
+        "total_train_wall_s_incl_compile": round(total_wall, 2),
+        "train_steps_per_s": cfg.num_updates * cfg.n_envs / max(train_time, 1e-9),
+        "final": final,
+    }
+    lines = ["| metric | value |", "|---|---|",
+             f"| env / robots | {cfg.env} / {cfg.n_envs} |",
+             f"| env steps to {args.target:.0%} held-out greedy success | "
+             f"{summary['steps_to_target'] if reached else 'not reached'} |",
+             f"| wall time to {args.target:.0%} (s, from start, compile included, eval excluded) | "
+             f"{summary['wall_s_to_target_incl_compile'] if reached else 'not reached'} |",
+             f"| greedy success after {after500['episodes']} episodes in total ({after500['env_steps']} env steps) | "
+             f"{after500['greedy_success']:.3f} |",
+             f"| training throughput (env steps/s incl. learning) | {summary['train_steps_per_s']:,.0f} |",
+             f"| final held-out success ({final['n_episodes']} maps) | {final['success']['rate']:.3f} "
+             f"[{final['success']['ci95'][0]:.3f}, {final['success']['ci95'][1]:.3f}] |",
+             f"| final collision | {final['collision']['rate']:.3f} |",
+             f"| final SPL | {final['spl']['mean']:.3f} |",
+             "", "Learning curve (greedy success on the curve maps):", "",
+             "| update | env steps | episodes | train wall s | success | collision |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['update']} | {r['env_steps']} | {r['episodes']} | {r['train_wall_s']} | {r['greedy_success']:.3f} | "
+              f"{r['greedy_collision']:.3f} |" for r in curve]
+    table = "\n".join(lines)
+    print(table)
+    if not args.no_save:
+        meta = {"command": "python benchmarks/nnql_learning.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+                "summary": summary}
+        for p in _machine.save_results(args.name, curve, meta, table):
+            print("wrote", p)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,161 @@
+"""Evaluate a trained run: ``python eval.py runs/<run-name>`` (or ``--checkpoint DIR --step K``).
+
+Runs the greedy policy (thesis Alg. 5.5, with the safe-state rule) on a seeded held-out set of
+maps drawn apart from the training maps, and on the thesis scenario (start (10, 10), goal
+(240, 240), round trip). Reports success/collision/timeout rates with 95% confidence intervals,
+path length, SPL against the exact grid shortest path, steps and energy; writes report.md,
+eval.json and a Fig. 5.2-style picture of paths on four maps into ``<run>/eval/``.
+A missing, partial or incompatible checkpoint exits with status 2 and says which and why.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import tyro
+
+
+@dataclass(frozen=True)
+class Args:
+    """Evaluate a jaxnav checkpoint on held-out maps (thesis Alg. 5.5)."""
+
+    run: Optional[Path] = None
+    """run folder written by train.py (positional)"""
+    checkpoint: Optional[Path] = None
+    """checkpoint folder (default RUN/checkpoints); the run config is read from its parent"""
+    step: Optional[int] = None
+    """checkpoint step to load (default: the latest complete one)"""
+    n_maps: int = 1000
+    """held-out maps"""
+    seed: int = 0
+    """seed of the held-out map set"""
+    round_trip: bool = True
+    """also evaluate the thesis scenario as a round trip (goal, then back to the start)"""
+    batch: int = 1000
+    """maps evaluated per jitted call"""
+    out: Optional[Path] = None
+    """output folder (default RUN/eval)"""
+
+
+def fail(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and not argv[0].startswith("-"):
+        argv = ["--run", argv[0]] + argv[1:]
+    args = tyro.cli(Args, args=argv)
+    if args.run is None and args.checkpoint is None:
+        return fail("give a run folder (python eval.py runs/NAME) or --checkpoint DIR")
+    if args.n_maps < 1 or args.batch < 1:
+        return fail(f"--n-maps={args.n_maps}, --batch={args.batch}: allowed values are integers >= 1")
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxnav import evaluation, viewer
+    from jaxnav.run import checkpoint, files, trainer
+
+    ckpt_dir = args.checkpoint or args.run / "checkpoints"
+    run_dir = args.run or Path(ckpt_dir).parent
+    cfg_file = run_dir / "config.json"
+    if not Path(ckpt_dir).exists():
+        return fail(f"missing checkpoint: no folder {ckpt_dir}")
+    try:
+        step, meta = checkpoint.read_meta(ckpt_dir, args.step)
+        algo_name = meta.get("algo")
+        config = meta.get("config")
+        if config is None and cfg_file.exists():
+            config = json.loads(cfg_file.read_text())["config"]
+        algo = trainer.make_algo(algo_name, config)
+        rs, meta = checkpoint.restore(ckpt_dir, trainer.abstract_state(algo), step)
+    except (checkpoint.CheckpointError, ValueError, TypeError) as e:
+        return fail(str(e))
+    out_dir = args.out or run_dir / "eval"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env, params = algo.env, algo.env_params
+    policy = algo.policy(rs.params)
+    print(f"loaded {algo_name} checkpoint step {step} ({meta.get('env_steps', '?')} env steps) from {ckpt_dir}")
+
+    def evaluate(p, keys, record):
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
+        out, traj = evaluation.rollout(env, p, policy, obs, state, jax.random.fold_in(keys[0], 1), p.max_steps, record)
+        l_opt = jax.vmap(lambda m: evaluation.optimal_length(m, p.resolution, p.robot_radius))(state.map)
+        if p.round_trip:
+            l_opt = 2.0 * l_opt
+        return out, traj, l_opt, state.map
+
+    report = {"algo": algo_name, "checkpoint": str(ckpt_dir), "step": step, "env_steps": meta.get("env_steps"),
+              "env": algo.config.env, "heldout_seed": args.seed, "n_maps": args.n_maps, "device": str(jax.devices()[0])}
+    scenarios = [("heldout", params)]
+    if args.round_trip:
+        scenarios.append(("thesis_round_trip", params.replace(round_trip=True, max_steps=2 * params.max_steps)))
+    figure_maps = None
+    for name, p in scenarios:
+        t0 = time.time()
+        fn = jax.jit(lambda k, p=p: evaluate(p, k, 4))
+        keys = evaluation.heldout_keys(args.seed, args.n_maps)
+        outs, lopts = [], []
+        for i in range(0, args.n_maps, args.batch):
+            o, traj_b, l, maps_b = fn(keys[i:i + args.batch])
+            outs.append(jax.tree.map(np.asarray, o))
+            lopts.append(np.asarray(l))
+            if i == 0 and name == "heldout":
+                figure_maps = (jax.tree.map(lambda x: np.asarray(x[:4]), maps_b), np.asarray(traj_b),
+                               {k: np.asarray(v[:4]) for k, v in o.items()})
+        out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+        res = evaluation.summarize(out, np.concatenate(lopts))
+        res["wall_time_s"] = time.time() - t0
+        report[name] = res
+        print(f"{name}: success {res['success']['rate']:.3f} {res['success']['ci95']}, collision "
+              f"{res['collision']['rate']:.3f}, timeout {res['timeout']['rate']:.3f}, SPL {res['spl']['mean']:.3f} "
+              f"({res['wall_time_s']:.1f} s)")
+    files.write_json(out_dir / "eval.json", report)
+    maps, traj, o4 = figure_maps
+    panels = []
+    for i in range(4):
+        m = jax.tree.map(lambda x: x[i], maps)
+        n = int(o4["steps"][i]) + 1
+        status = "success" if o4["success"][i] else ("collision" if o4["collision"][i] else "timeout")
+        panels.append({"m": m, "paths": [(traj[i, :n], "tab:blue", f"NNQL ({status})")], "title": f"held-out map {i}"})
+    viewer.render_grid_png(out_dir / "fig5_2_paths.png", panels, params.resolution,
+                           title=f"Fig. 5.2: greedy {algo_name} paths on four held-out maps")
+    write_report(out_dir / "report.md", report)
+    print(f"wrote {out_dir / 'report.md'}, {out_dir / 'eval.json'}, {out_dir / 'fig5_2_paths.png'}")
+    return 0
+
+
+def write_report(path, r: dict) -> None:
+    def pct(x):
+        return f"{100 * x['rate']:.1f}% [{100 * x['ci95'][0]:.1f}, {100 * x['ci95'][1]:.1f}]"
+
+    def mean(x):
+        return f"{x['mean']:.3f} [{x['ci95'][0]:.3f}, {x['ci95'][1]:.3f}]"
+
+    lines = [f"# Evaluation of {r['algo']} ({r['env']}), checkpoint step {r['step']}", "",
+             f"Checkpoint: `{r['checkpoint']}` ({r['env_steps']} env steps). Held-out seed {r['heldout_seed']}, "
+             f"{r['n_maps']} maps drawn apart from the training maps. Device: {r['device']}.", "",
+             "| scenario | success | collision | timeout | SPL | path length (m) | optimal (m) | steps | energy |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name in ("heldout", "thesis_round_trip"):
+        if name in r:
+            s = r[name]
+            lines.append(f"| {name} | {pct(s['success'])} | {pct(s['collision'])} | {pct(s['timeout'])} | "
+                         f"{mean(s['spl'])} | {mean(s['path_length_successful'])} | {mean(s['optimal_length'])} | "
+                         f"{mean(s['steps_successful'])} | {mean(s['energy_successful'])} |")
+    lines += ["", "Rates: 95% Wilson intervals; means: 95% normal intervals. Path length, steps and energy are over "
+              "successful episodes; SPL = success × L* / max(L, L*) with L* the exact 8-connected grid shortest "
+              "path on the grid grown by the robot radius (doubled for the round trip).", "",
+              "![paths](fig5_2_paths.png)", ""]
+    Path(path).write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

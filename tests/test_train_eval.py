@@ -1,0 +1,136 @@
+"""The drivers end to end: train.py / eval.py as subprocesses, checkpoints, resume = uninterrupted."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxnav.run import checkpoint, files, trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(env="small", n_envs=8, num_updates=40, batch_size=32, replay_capacity=1024, learning_starts=16,
+            reward="sparse", progress_weight=0.1)
+TINY_ARGS = ["--nnql.env", "small", "--nnql.n-envs", "8", "--nnql.num-updates", "40", "--nnql.batch-size", "32",
+             "--nnql.replay-capacity", "1024", "--nnql.learning-starts", "16", "--chunk", "20", "--no-progress"]
+
+
+def run(args, **kw):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, env=env, timeout=600, **kw)
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    """One tiny run through the real train.py, shared by the eval tests."""
+    runs = tmp_path_factory.mktemp("runs")
+    p = run(["train.py", *TINY_ARGS, "--runs-dir", str(runs), "--run-name", "tiny"])
+    assert p.returncode == 0, p.stderr
+    return runs / "tiny"
+
+
+def test_train_py_writes_the_run_folder(trained_run):
+    for name in ("config.json", "metrics.jsonl", "fig5_3_successes_per_50_episodes.png",
+                 "fig5_4_reward_and_exploration.png"):
+        assert (trained_run / name).exists(), name
+    rows = files.read_metrics(trained_run / "metrics.jsonl")
+    assert [r["update"] for r in rows] == [20, 40]
+    assert checkpoint.complete_steps(trained_run / "checkpoints") == [40]
+
+
+def test_eval_py_reports(trained_run, tmp_path):
+    out = tmp_path / "ev"
+    p = run(["eval.py", str(trained_run), "--n-maps", "16", "--batch", "16", "--out", str(out)])
+    assert p.returncode == 0, p.stderr
+    report = json.loads((out / "eval.json").read_text())
+    for scenario in ("heldout", "thesis_round_trip"):
+        r = report[scenario]
+        assert r["n_episodes"] == 16
+        total = r["success"]["count"] + r["collision"]["count"] + r["timeout"]["count"]
+        assert total == 16
+        assert 0.0 <= r["spl"]["mean"] <= 1.0
+    assert (out / "report.md").read_text().startswith("# Evaluation of nnql")
+    assert (out / "fig5_2_paths.png").stat().st_size > 1000
+
+
+def test_eval_py_missing_checkpoint(tmp_path):
+    p = run(["eval.py", str(tmp_path / "nope")])
+    assert p.returncode == 2 and "missing checkpoint" in p.stderr
+
+
+def test_eval_py_partial_checkpoint(trained_run, tmp_path):
+    broken = tmp_path / "broken"
+    (broken / "checkpoints" / "40.orbax-checkpoint-tmp-1").mkdir(parents=True)
+    shutil.copy(trained_run / "config.json", broken / "config.json")
+    p = run(["eval.py", str(broken)])
+    assert p.returncode == 2 and "only partial" in p.stderr
+
+
+def test_eval_py_wrong_format_version(trained_run, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(trained_run, bad)
+    meta_file = bad / "checkpoints" / "40" / "meta" / "metadata"
+    meta = json.loads(meta_file.read_text())
+    meta["format_version"] = 99
+    meta_file.write_text(json.dumps(meta))
+    p = run(["eval.py", str(bad)])
+    assert p.returncode == 2 and "format_version=99" in p.stderr
+
+
+def test_train_py_refuses_bad_values(tmp_path):
+    p = run(["train.py", "--nnql.exploration", "softmax", "--runs-dir", str(tmp_path)])
+    assert p.returncode != 0 and "boltzmann" in (p.stderr + p.stdout)
+    p = run(["train.py", "--nnql.gamma", "1.5", "--runs-dir", str(tmp_path)])
+    assert p.returncode == 2 and "--nnql.gamma=1.5" in p.stderr
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_help_lists_options():
+    for script in ("train.py", "eval.py"):
+        p = run([script, "--help"])
+        assert p.returncode == 0 and "--seed" in p.stdout
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+    cfg = dict(TINY, maps_refresh_every=30)
+    full, _ = trainer.train(tmp_path / "full", "nnql", cfg, seed=1, chunk=20, progress=False, plots=False)
+    trainer.train(tmp_path / "cut", "nnql", cfg, seed=1, chunk=20, progress=False, plots=False, stop_after=20)
+    assert checkpoint.complete_steps(tmp_path / "cut" / "checkpoints") == [20]
+    resumed, _ = trainer.train(tmp_path / "cut", "nnql", cfg, seed=1, resume=True, progress=False, plots=False)
+    for a, b in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    rows = files.read_metrics(tmp_path / "cut" / "metrics.jsonl")
+    assert [r["update"] for r in rows] == [20, 30, 40]
+
+
+def test_checkpoint_round_trip_and_tmp_folder_ignored(tmp_path):
+    algo = trainer.make_algo("nnql", TINY)
+    rs = jax.jit(algo.init)(jax.random.PRNGKey(0))
+    rs, _ = jax.jit(algo.run, static_argnums=1)(rs, 5)
+    mngr = checkpoint.manager(tmp_path)
+    checkpoint.save(mngr, 5, rs, {"algo": "nnql", "update": 5})
+    mngr.close()
+    (tmp_path / "9.orbax-checkpoint-tmp-77").mkdir()  # a crash mid-save of a later step
+    restored, meta = checkpoint.restore(tmp_path, trainer.abstract_state(algo))
+    assert meta["step"] == 5
+    for a, b in zip(jax.tree.leaves(rs), jax.tree.leaves(restored)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    act = jax.jit(lambda r: algo.policy(r.params)(r.obs, r.env_state))
+    np.testing.assert_array_equal(act(rs), act(restored))
+    checkpoint.manager(tmp_path).close()  # opening a manager cleans the partial folder
+    assert not list(tmp_path.glob("*orbax-checkpoint-tmp*"))
+
+
+def test_restore_rejects_a_different_config(tmp_path):
+    algo = trainer.make_algo("nnql", TINY)
+    rs = jax.jit(algo.init)(jax.random.PRNGKey(0))
+    mngr = checkpoint.manager(tmp_path)
+    checkpoint.save(mngr, 1, rs, {"algo": "nnql", "update": 1})
+    mngr.close()
+    other = trainer.make_algo("nnql", dict(TINY, hidden=16))
+    with pytest.raises(checkpoint.CheckpointError, match="does not match"):
+        checkpoint.restore(tmp_path, trainer.abstract_state(other))
