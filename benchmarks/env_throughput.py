@@ -61,6 +61,9 @@ def parse_args(argv=None):
     p.add_argument("--no-save", action="store_true", help="do not write result files")
     p.add_argument("--results-dir", default=None, help="where to write results (default benchmarks/results)")
     p.add_argument("--name", default="env_throughput", help="result file stem")
+    p.add_argument("--cpu-devices", type=int, default=1,
+                   help="split the CPU into this many XLA devices and shard the env batch over them "
+                        "(XLA runs one program per device on its own thread: the way to use every core)")
     args = p.parse_args(argv)
     if args.quick:
         if args.n_envs is None:
@@ -114,10 +117,24 @@ def states_for(pool, n: int, env, params, recompute_obs: bool):
     return jax.block_until_ready(st)
 
 
+def batch_sharding(n: int):
+    """NamedSharding of the env batch over all devices (None on one device or if n doesn't divide)."""
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    devs = jax.devices()
+    if len(devs) == 1 or n % len(devs):
+        return None
+    return NamedSharding(Mesh(devs, ("batch",)), PartitionSpec("batch"))
+
+
 def make_rollout(env, params, n: int, steps: int):
     import jax
     import jax.numpy as jnp
     from jaxnav.types import NUM_ACTIONS
+
+    sharding = batch_sharding(n)
+    shard = (lambda x: jax.lax.with_sharding_constraint(x, sharding)) if sharding is not None else (lambda x: x)
 
     def env_step(k, s):
         ka, ks = jax.random.split(k)
@@ -130,7 +147,7 @@ def make_rollout(env, params, n: int, steps: int):
     def rollout(state, key):
         def body(carry, k):
             s, acc, done = carry
-            s, c, d = vstep(jax.random.split(k, n), s)
+            s, c, d = vstep(shard(jax.random.split(k, n)), s)
             return (s, acc + c, done + d), None
 
         init = (state, jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32))
@@ -153,6 +170,9 @@ def measure(env, params, pool, n: int, steps: int, repeats: int, recompute_obs: 
     import jax
 
     state = states_for(pool, n, env, params, recompute_obs)
+    sharding = batch_sharding(n)
+    if sharding is not None:
+        state = jax.device_put(state, sharding)
     state_bytes = tree_bytes(state)
     roll = make_rollout(env, params, n, steps)
     key = jax.random.PRNGKey(1)
@@ -196,16 +216,16 @@ def fmt_rate(x: float) -> str:
 
 
 def markdown_table(rows: list[dict]) -> str:
-    head = ("| profile | raycast | N | steps/s (best) | steps/s (median) | first call s (compile+run) "
+    head = ("| profile | raycast | devices | N | steps/s (best) | steps/s (median) | first call s (compile+run) "
             "| lower s | compile s | state KB/env |")
-    lines = [head, "|" + "---|" * 9]
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
         if r["status"] != "ok":
-            lines.append(f"| {r['profile']} | {r['raycast']} | {r['n_envs']} | {r['status']} | | | | | "
+            lines.append(f"| {r['profile']} | {r['raycast']} | {r.get('devices', 1)} | {r['n_envs']} | {r['status']} | | | | | "
                          f"{r.get('state_bytes_per_env', 0) / 1000:.1f} |")
             continue
         lines.append(
-            f"| {r['profile']} | {r['raycast']} | {r['n_envs']} | {fmt_rate(r['steps_per_s_best'])} "
+            f"| {r['profile']} | {r['raycast']} | {r.get('devices', 1)} | {r['n_envs']} | {fmt_rate(r['steps_per_s_best'])} "
             f"| {fmt_rate(r['steps_per_s_median'])} | {r['first_call_s']:.2f} | {r['lower_s']:.2f} "
             f"| {r['compile_s']:.2f} | {r['state_bytes_per_env'] / 1000:.1f} |")
     return "\n".join(lines)
@@ -242,6 +262,9 @@ def target_lines(rows: list[dict], profile: str, backend: str, device_kind: str,
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.cpu_devices > 1:  # must be set before JAX creates its CPU backend
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={args.cpu_devices}").strip()
     import jax
 
     import jaxnav
@@ -306,7 +329,7 @@ def main(argv=None):
     for rc in raycasts:
         env = env0 if rc == raycasts[0] else jaxnav.make(args.profile, raycast=rc)[0]
         for n in n_list:
-            base = {"profile": args.profile, "raycast": rc}
+            base = {"profile": args.profile, "raycast": rc, "devices": len(jax.devices()) if batch_sharding(n) else 1}
             need = 2 * per_env * n
             if mem_limit and need > args.mem_fraction * mem_limit:
                 row = {**base, "status": "skipped (memory)", "n_envs": n, "state_bytes_per_env": per_env}

@@ -30,9 +30,14 @@ OBS_SIZE = 2 * NUM_RAYS + 2  # 20
 
 
 def target_sector(pos: jax.Array, theta: jax.Array, target: jax.Array) -> jax.Array:
-    """V_t: index 0..8 of the sensor heading (40°·i) nearest the goal bearing."""
-    bearing = jnp.arctan2(target[1] - pos[1], target[0] - pos[0]) - theta
-    return (jnp.round(bearing % (2 * jnp.pi) / jnp.deg2rad(RAY_SPACING_DEG)) % NUM_RAYS).astype(jnp.int32)
+    """V_t: index 0..8 of the sensor heading (40°·i) nearest the goal bearing.
+
+    The nearest heading is the one with the largest cosine to the goal direction: nine dot
+    products instead of an arctan2 and a modulo.
+    """
+    delta = target - pos
+    dirs = sensors.ray_directions(theta)  # [9, 2], shared with the rays by XLA's CSE
+    return jnp.argmax(dirs @ delta).astype(jnp.int32)
 
 
 class NavEnv:

@@ -41,9 +41,11 @@ def motion(key: jax.Array, pos: jax.Array, theta: jax.Array, action: jax.Array, 
 
 def clearance(pos: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Array:
     """d_ro: exact distance from the robot's rim to the nearest box, disc or map border (m)."""
-    d_box = jnp.min(geometry.point_box_distance(pos, m.boxes, m.box_valid), initial=geometry.INF)
+    gx = jnp.maximum(jnp.maximum(m.boxes[0] - pos[0], pos[0] - m.boxes[2]), 0.0)
+    gy = jnp.maximum(jnp.maximum(m.boxes[1] - pos[1], pos[1] - m.boxes[3]), 0.0)
+    d2 = jnp.min(jnp.where(m.box_valid, gx * gx + gy * gy, geometry.INF), initial=geometry.INF)  # one sqrt, not K
     d_border = geometry.point_border_distance(pos, map_size(m, params.resolution))
-    d = jnp.minimum(d_box, d_border)
+    d = jnp.minimum(jnp.sqrt(d2), d_border)
     if discs.pos.shape[0] > 0:
         d = jnp.minimum(d, jnp.min(geometry.point_disc_distance(pos, discs.pos, discs.radius, discs.active)))
     return d - params.robot_radius

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import jaxnav
-from helpers import (SMALL_B, SMALL_SHAPE, assert_trees_close, check_env, jitted, make_env, no_discs, place,
+from helpers import (SMALL_B, SMALL_SHAPE, assert_trees_close, check_env, jitted, make_env, place,
                      reset_batch, rollout_one, small, small_batch, small_map, stack, step_batch,
                      tree_equal)
 from jaxnav import NavEnv
-from jaxnav.types import CS, DS, FS, OBJECT, SS, WALL, WS, Discs, EnvState
+from jaxnav.types import CS, DS, FS, OBJECT, SS, WALL, Discs, EnvState
 
 N_STEPS = 60  # the one rollout length used for the small profile (one compile)
 L60, F, B = 3, 0, 7

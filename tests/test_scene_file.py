@@ -173,8 +173,8 @@ def test_max_boxes(tmp_path):
     with pytest.raises(SceneError, match="more than max_boxes=2"):
         scene_map(load_scene(path), max_boxes=2)
     m = scene_map(load_scene(path), max_boxes=5)
-    assert m.boxes.shape == (5, 4) and m.box_valid.tolist() == [True] * 4 + [False]
-    assert not np.asarray(m.boxes[4:]).any()
+    assert m.boxes.shape == (4, 5) and m.box_valid.tolist() == [True] * 4 + [False]
+    assert not np.asarray(m.boxes[:, 4:]).any()
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -240,7 +240,7 @@ def test_fixed_scene_from_scenedata_padded():
     gen = FixedScene(scene, max_boxes=64)
     assert gen.scene is scene and gen.max_boxes == 64
     m = jax.jit(jax.vmap(gen))(jax.random.split(jax.random.PRNGKey(0), 3))
-    assert m.boxes.shape == (3, 64, 4) and m.grid.shape == (3, 30, 40)
+    assert m.boxes.shape == (3, 4, 64) and m.grid.shape == (3, 30, 40)
 
 
 def test_connectivity_check_detects_a_narrow_gap():

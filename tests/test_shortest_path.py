@@ -18,7 +18,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from jaxnav.generators.connectivity import _jacobi_step, bfs_distance, fast_distance
+from jaxnav.generators.connectivity import (_jacobi_step, _row_relax_loop, _row_relax_unrolled, bfs_distance,
+                                            fast_distance)
 
 SQ2 = math.sqrt(2.0)
 
@@ -237,3 +238,21 @@ def test_matches_bfs_rectangular(density):
     free[16, 0] = True
     assert_same(fast(free, (16, 0)), bfs(free, (16, 0)))
     assert_same(fast(free.T, (0, 16)), bfs(free.T, (0, 16)))
+
+
+def test_row_relax_variants_agree():
+    """The CPU (loop) and accelerator (unrolled) in-row transforms are the same function; both
+    equal the brute-force min over each free run of v[y] + |x - y|."""
+    rng = np.random.default_rng(2)
+    w, b = 37, 9
+    f = rng.random((w, b)) > 0.3
+    v = np.where(f & (rng.random((w, b)) < 0.3), rng.random((w, b)) * 50, np.inf).astype(np.float32)
+    loop = np.asarray(jax.jit(_row_relax_loop)(jnp.asarray(v), jnp.asarray(f)))
+    unrolled = np.asarray(jax.jit(_row_relax_unrolled)(jnp.asarray(v), jnp.asarray(f)))
+    np.testing.assert_array_equal(loop, unrolled)
+    seg = np.cumsum(~f, axis=0)
+    x = np.arange(w)
+    for j in range(b):
+        same = (seg[:, None, j] == seg[None, :, j]) & f[:, None, j] & f[None, :, j]
+        brute = np.where(same, v[None, :, j] + np.abs(x[:, None] - x[None, :]), np.inf).min(axis=1)
+        np.testing.assert_allclose(loop[:, j], np.where(f[:, j], brute, np.inf), atol=1e-4)

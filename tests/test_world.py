@@ -158,7 +158,8 @@ BEARINGS = [  # (theta, bearing of the goal in degrees, expected action)
 def test_goal_seeking_action_nearest_turn(theta, bearing, expected):
     pos = np.array([3.0, 4.0])
     goal = pos + 5.0 * np.array([np.cos(np.deg2rad(bearing)), np.sin(np.deg2rad(bearing))])
-    a = jax.jit(world.goal_seeking_action)(jnp.asarray(pos, jnp.float32), jnp.float32(theta), jnp.asarray(goal, jnp.float32))
+    a = jax.jit(world.goal_seeking_action)(jnp.asarray(pos, jnp.float32), jnp.float32(theta),
+                                           jnp.asarray(goal, jnp.float32))
     assert ACTION_NAMES[int(a)] == expected
 
 

@@ -16,11 +16,15 @@ _CROSS = ((0, 1), (0, -1), (1, 0), (-1, 0))
 
 
 def inflate(occ: jax.Array, cells: int) -> jax.Array:
-    """Grow occupied cells [H, W] bool by ``cells`` in every direction (square structuring element)."""
+    """Grow occupied cells [H, W] bool by ``cells`` in every direction (square structuring element).
+
+    The outside of the map counts as occupied (it is wall), so cells near the border grow too.
+    """
     if cells <= 0:
         return occ
     k = 2 * cells + 1
-    grown = jax.lax.reduce_window(occ.astype(jnp.int8), jnp.int8(0), jax.lax.max, (k, k), (1, 1), "SAME")
+    padded = jnp.pad(occ.astype(jnp.int8), cells, constant_values=1)
+    grown = jax.lax.reduce_window(padded, jnp.int8(0), jax.lax.max, (k, k), (1, 1), "VALID")
     return grown > 0
 
 
@@ -190,55 +194,73 @@ def _ax0_shift(a: jax.Array, off: int, fill) -> jax.Array:
     return jnp.concatenate([a[off:], edge]) if off > 0 else jnp.concatenate([edge, a[:off]])
 
 
+def _row_relax_level(s: int):
+    """One doubling level of stride ``s``: (v, ok) -> (v relaxed by jumps of s, ok for stride 2s)."""
+    def run(carry):
+        v, ok = carry
+        sf = jnp.float32(s)
+        left = jnp.where(ok, _ax0_shift(v, -s, jnp.inf) + sf, jnp.inf)
+        right = jnp.where(_ax0_shift(ok, s, False), _ax0_shift(v, s, jnp.inf) + sf, jnp.inf)
+        return jnp.minimum(v, jnp.minimum(left, right)), ok & _ax0_shift(ok, -s, False)
+    return run
+
+
+def _row_relax_loop(v: jax.Array, f: jax.Array) -> jax.Array:
+    levels = (v.shape[0] - 1).bit_length()
+    branches = [_row_relax_level(1 << k) for k in range(levels)]
+    ok = f & _ax0_shift(f, -1, False)
+    return jax.lax.fori_loop(0, levels, lambda k, c: jax.lax.switch(k, branches, c), (v, ok))[0]
+
+
+def _row_relax_unrolled(v: jax.Array, f: jax.Array) -> jax.Array:
+    carry = (v, f & _ax0_shift(f, -1, False))
+    for k in range((v.shape[0] - 1).bit_length()):
+        carry = _row_relax_level(1 << k)(carry)
+    return carry[0]
+
+
 def _row_relax(v: jax.Array, f: jax.Array) -> jax.Array:
     """Exact in-row distance transform along axis 0 of a row [W, *batch]:
     v[x] <- min over y in x's run of free cells of v[y] + |x - y| (v is inf off ``f``).
 
     Hillis–Steele doubling, both directions at once: after the level of stride s every offset
     |x - y| < 2s is covered; ``ok`` [x] says cells x - s .. x are all free, so no jump crosses an
-    obstacle. One level per trip of a ``fori_loop`` (through a ``switch`` on static strides):
-    unrolled, XLA fuses the shifted reads of every earlier level into each later one and
-    recomputes them (exponential work); dynamic-offset slices are ~3x slower on CPU.
+    obstacle. On CPU one level per trip of a ``fori_loop`` (through a ``switch`` on static
+    strides): unrolled, XLA:CPU fuses the shifted reads of every earlier level into each later one
+    and recomputes them (exponential work), and dynamic-offset slices are ~3x slower. Elsewhere
+    the levels are unrolled (no per-level loop trips or branch syncs on a GPU).
     """
-    w = v.shape[0]
-    if w == 1:
+    if v.shape[0] == 1:
         return v
-    levels = (w - 1).bit_length()
-
-    def level(s):
-        def run(carry):
-            v, ok = carry
-            sf = jnp.float32(s)
-            left = jnp.where(ok, _ax0_shift(v, -s, jnp.inf) + sf, jnp.inf)
-            right = jnp.where(_ax0_shift(ok, s, False), _ax0_shift(v, s, jnp.inf) + sf, jnp.inf)
-            return jnp.minimum(v, jnp.minimum(left, right)), ok & _ax0_shift(ok, -s, False)
-        return run
-
-    branches = [level(1 << k) for k in range(levels)]
-    ok = f & _ax0_shift(f, -1, False)
-    return jax.lax.fori_loop(0, levels, lambda k, c: jax.lax.switch(k, branches, c), (v, ok))[0]
+    return jax.lax.platform_dependent(v, f, cpu=_row_relax_loop, default=_row_relax_unrolled)
 
 
-def _raster_sweep(dist: jax.Array, free: jax.Array, reverse) -> jax.Array:
+def _raster_sweep(dist: jax.Array, pen: jax.Array, reverse) -> jax.Array:
     """One Gauss–Seidel half-sweep over the rows of [H, W, *batch] arrays, top to bottom (or bottom
     to top when ``reverse``): each row first takes the moves from the neighbour row already swept —
     straight (cost 1) and diagonal (sqrt 2, only when both side cells are free) — then the exact
-    in-row transform. Every value written is the cost of a real path, or the old value."""
+    in-row transform. Every value written is the cost of a real path, or the old value.
+
+    ``pen`` is 0 on free cells and inf on blocked ones: masks are additions of it (exact, and much
+    faster than boolean selects on CPU), so each candidate is the very float32 a Jacobi step of
+    ``bfs_distance`` computes.
+    """
     sq2 = jnp.float32(_SQRT2)
+    inf = jnp.float32(jnp.inf)
 
     def step(carry, row):
-        pd, pf = carry            # swept distances / free mask of the neighbour row
-        d, f = row
+        pd, pp = carry            # swept distances / pen of the neighbour row
+        d, p = row
         v = jnp.minimum(d, pd + jnp.float32(1.0))
-        v = jnp.minimum(v, jnp.where(pf & _ax0_shift(f, -1, False), _ax0_shift(pd, -1, jnp.inf) + sq2, jnp.inf))
-        v = jnp.minimum(v, jnp.where(pf & _ax0_shift(f, 1, False), _ax0_shift(pd, 1, jnp.inf) + sq2, jnp.inf))
-        v = _row_relax(jnp.where(f, v, jnp.inf), f)
-        return (v, f), v
+        diag = jnp.minimum(_ax0_shift(pd, -1, inf) + _ax0_shift(p, -1, inf),
+                           _ax0_shift(pd, 1, inf) + _ax0_shift(p, 1, inf)) + (pp + sq2)
+        v = _row_relax(jnp.minimum(v, diag) + p, p == 0)
+        return (v, p), v
 
-    init = (jnp.full(dist.shape[1:], jnp.inf, dist.dtype), jnp.zeros(free.shape[1:], bool))
+    init = (jnp.full(dist.shape[1:], inf), jnp.full(pen.shape[1:], inf))
     return jax.lax.cond(reverse,
-                        lambda: jax.lax.scan(step, init, (dist, free), reverse=True)[1],
-                        lambda: jax.lax.scan(step, init, (dist, free))[1])
+                        lambda: jax.lax.scan(step, init, (dist, pen), reverse=True)[1],
+                        lambda: jax.lax.scan(step, init, (dist, pen))[1])
 
 
 def _settle(dist: jax.Array, free: jax.Array, max_rounds: int) -> jax.Array:
@@ -254,10 +276,11 @@ def _settle(dist: jax.Array, free: jax.Array, max_rounds: int) -> jax.Array:
     a ``bfs_distance`` step would change nothing.
     """
     h, w = free.shape[:2]
+    pen = jnp.where(free, jnp.float32(0.0), jnp.inf)
 
     def body(c):
         d, up, _, it = c
-        new = _raster_sweep(d, free, up)
+        new = _raster_sweep(d, pen, up)
         return new, ~up, jnp.any(new < d), it + 1
 
     def unsettled(c):
