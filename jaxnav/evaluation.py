@@ -3,7 +3,8 @@
 Per episode: success, collision, timeout, path length, SPL (success × L* / max(L, L*)), steps
 and energy (distance + robot radius × |turning|). The optimal length L* is the exact
 8-connected grid shortest path (no corner cutting) on the grid with obstacles grown by the
-robot radius, from the start cell to the goal cell (``connectivity.bfs_distance``).
+robot radius, from the start cell to the goal cell (``connectivity.fast_distance``, which
+equals the Bellman–Ford ``bfs_distance`` bit for bit, ~10x faster on the CPU).
 Held-out maps come from their own key stream (``heldout_keys``), apart from training's.
 """
 from __future__ import annotations
@@ -32,7 +33,6 @@ def optimal_length(m, resolution: float, robot_radius: float, target=None) -> ja
     free = ~inflate(m.grid != 0, cells)
     g = world_to_cell(target, resolution)
     s = world_to_cell(m.start, resolution)
-    h, w = free.shape
     free = free.at[g[0], g[1]].set(True).at[s[0], s[1]].set(True)
     dist = fast_distance(free, g)
     return dist[s[0], s[1]] * resolution

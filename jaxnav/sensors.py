@@ -45,10 +45,11 @@ def cast(o: jax.Array, d: jax.Array, m: Map, discs: Discs, params: EnvParams, gr
         t_map = jnp.minimum(t_map, t_border)
         l_map = jnp.where(t_map >= t_border, WALL, l_map)
     else:
-        t_box = geometry.ray_boxes(o, d, m.boxes, m.box_valid)
-        t_all = jnp.concatenate([t_box, t_border[:, None]], axis=-1)
-        labels = jnp.concatenate([m.box_label.astype(jnp.int32), jnp.array([WALL], jnp.int32)])
-        t_map, l_map = geometry.first_hit(t_all, labels)
+        # The border is merged after the reduction: appending it as a 33rd "box" would break
+        # the K = 32 vector width of the slab test.
+        t_box, l_box = geometry.first_hit(geometry.ray_boxes(o, d, m.boxes, m.box_valid), m.box_label)
+        t_map = jnp.minimum(t_box, t_border)
+        l_map = jnp.where(t_border <= t_box, WALL, l_box)
     if discs.pos.shape[0] > 0:
         t_disc = jnp.min(geometry.ray_discs(o, d, discs.pos, discs.radius, discs.active), axis=-1)
         l_map = jnp.where(t_disc < t_map, OBJECT, l_map)

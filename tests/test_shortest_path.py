@@ -256,3 +256,14 @@ def test_row_relax_variants_agree():
         same = (seg[:, None, j] == seg[None, :, j]) & f[:, None, j] & f[None, :, j]
         brute = np.where(same, v[None, :, j] + np.abs(x[:, None] - x[None, :]), np.inf).min(axis=1)
         np.testing.assert_allclose(loop[:, j], np.where(f[:, j], brute, np.inf), atol=1e-4)
+
+
+def test_many_maps_chunked():
+    """More maps than one CPU chunk (``_CPU_CHUNK``): chunks + padding give the same per-map result."""
+    rng = np.random.default_rng(4)
+    n, h, w = 70, 10, 12
+    free = rng.random((n, h, w)) >= rng.uniform(0.0, 0.4, (n, 1, 1))
+    goal = np.stack([rng.integers(0, h, n), rng.integers(0, w, n)], 1).astype(np.int32)
+    d = np.asarray(_fast(64, True)(jnp.asarray(free), jnp.asarray(goal)))
+    ref = np.asarray(_bfs(h, w, True)(jnp.asarray(free), jnp.asarray(goal)))
+    assert_same(d, ref)

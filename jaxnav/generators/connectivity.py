@@ -7,6 +7,7 @@ implies connected on the exact grid, and a rejected map is only ever a false ala
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -319,10 +320,40 @@ def fast_distance(free: jax.Array, goal_cell: jax.Array, max_rounds: int = 64) -
     with Jacobi steps until it is, so the result is exact for any ``max_rounds``. Every value
     ever written is the cost of a real path, so the fixpoint is the shortest-path cost.
 
-    jit- and vmap-able; under ``vmap`` the maps are laid out batch-last (each row sweep works on
-    [W, batch] slabs) and the loops stop once every map has settled.
+    jit- and vmap-able (``custom_vmap``): under ``vmap`` the maps are laid out batch-last (each
+    row step works on one [W, batch] slab) and a batch stops once its slowest map has settled; on
+    CPU the batch goes in chunks of ~64 maps (``_CPU_CHUNK``), on GPU all at once.
+
+    Measured (thesis-250 held-out maps, ``evaluation.optimal_length``; results bit-identical):
+    2-core CPU, 64 maps 0.34 s vs 3.5 s, 1000 maps 5.6 s vs 59 s; H100, 1000 maps 0.056 s vs
+    0.146 s, but 64 maps 0.026 s vs 0.015 s (too few maps to hide the per-row launches there).
     """
     return _fast_distance_cv(max_rounds)(free, goal_cell)
+
+
+def _settle_batch(free: jax.Array, dist0: jax.Array, max_rounds: int) -> jax.Array:
+    """``_settle`` of a batch [B, H, W], laid out batch-last ([H, W, B]: rows are [W, B] slabs)."""
+    out = _settle(jnp.transpose(dist0, (1, 2, 0)), jnp.transpose(free, (1, 2, 0)), max_rounds)
+    return jnp.transpose(out, (2, 0, 1))
+
+
+_CPU_CHUNK = 64  # maps settled together on CPU: small slabs stay in cache, and a chunk stops with its slowest map
+
+
+def _settle_chunked(free: jax.Array, dist0: jax.Array, max_rounds: int) -> jax.Array:
+    """``_settle_batch`` over chunks of about ``_CPU_CHUNK`` maps, one after another (``lax.map``);
+    ~1.4x faster than one batch of 1000 maps on CPU. Padding maps are all blocked (settle at once)."""
+    b = free.shape[0]
+    n = -(-b // _CPU_CHUNK)
+    if n == 1:
+        return _settle_batch(free, dist0, max_rounds)
+    size = -(-b // n)
+    pad = n * size - b
+    free = jnp.concatenate([free, jnp.zeros((pad,) + free.shape[1:], bool)])
+    dist0 = jnp.concatenate([dist0, jnp.full((pad,) + dist0.shape[1:], jnp.inf, dist0.dtype)])
+    shape = (n, size) + free.shape[1:]
+    out = jax.lax.map(lambda a: _settle_batch(a[0], a[1], max_rounds), (free.reshape(shape), dist0.reshape(shape)))
+    return out.reshape((n * size,) + free.shape[1:])[:b]
 
 
 _CV_CACHE: dict = {}
@@ -346,9 +377,8 @@ def _fast_distance_cv(max_rounds: int):
         if not goal_b:
             goal_cell = jnp.broadcast_to(goal_cell, (axis_size,) + goal_cell.shape)
         dist0 = jax.vmap(_goal_dist0)(free, goal_cell)
-        perm = (1, 2, 0) + tuple(range(3, free.ndim))
-        out = _settle(jnp.transpose(dist0, perm), jnp.transpose(free, perm), max_rounds)
-        return jnp.moveaxis(out, 2, 0), True
+        return jax.lax.platform_dependent(free, dist0, cpu=functools.partial(_settle_chunked, max_rounds=max_rounds),
+                                          default=functools.partial(_settle_batch, max_rounds=max_rounds)), True
 
     _CV_CACHE[max_rounds] = fd
     return fd
