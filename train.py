@@ -15,15 +15,14 @@ from typing import Literal, Optional
 
 import tyro
 
-from jaxnav.algos.nnql import NNQLConfig
+from jaxnav.algos.nnql import NNQLConfig, train_py_defaults
 
 
 @dataclass(frozen=True)
 class Args:
     """Train NNQL (thesis Alg. 5.4) on N parallel robots and maps; see README.md."""
 
-    nnql: NNQLConfig = field(default_factory=lambda: NNQLConfig(n_envs=1024, num_updates=4000, reward="sparse",
-                                                               progress_weight=0.1))
+    nnql: NNQLConfig = field(default_factory=train_py_defaults)
     """the learner's hyper-parameters"""
     algo: Literal["nnql"] = "nnql"
     """learner to train"""

@@ -27,15 +27,14 @@ import numpy as np  # noqa: E402
 
 import _machine  # noqa: E402
 from jaxnav import evaluation  # noqa: E402
-from jaxnav.algos.nnql import NNQL, NNQLConfig  # noqa: E402
+from jaxnav.algos.nnql import NNQL, NNQLConfig, train_py_defaults  # noqa: E402
 
 
 def parse_args(argv=None):
-    d = NNQLConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="thesis-250")
-    p.add_argument("--n-envs", type=int, default=1024)
-    p.add_argument("--num-updates", type=int, default=4000, help="update steps (train.py default: 4000)")
+    p.add_argument("--n-envs", type=int, default=train_py_defaults().n_envs)
+    p.add_argument("--num-updates", type=int, default=train_py_defaults().num_updates, help="update steps (train.py's default)")
     p.add_argument("--chunk", type=int, default=250, help="update steps between curve points")
     p.add_argument("--curve-maps", type=int, default=256)
     p.add_argument("--final-maps", type=int, default=1000)
@@ -43,13 +42,22 @@ def parse_args(argv=None):
     p.add_argument("--target", type=float, default=0.95)
     p.add_argument("--name", default="nnql_learning", help="result file prefix")
     p.add_argument("--no-save", action="store_true")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="other NNQLConfig fields, e.g. --set target_network=True lr=3e-4")
     return p.parse_args(argv)
 
 
 def main(argv=None):
     args = parse_args(argv)
-    cfg = NNQLConfig(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates, reward="sparse",
-                     progress_weight=0.1)
+    extra = {}
+    fields = {f.name: f.type for f in dataclasses.fields(NNQLConfig)}
+    for item in args.set:
+        k, _, v = item.partition("=")
+        if k not in fields:
+            raise SystemExit(f"--set {item}: unknown NNQLConfig field {k!r}; allowed: {sorted(fields)}")
+        cur = getattr(NNQLConfig(), k)
+        extra[k] = (v.lower() in ("1", "true", "yes")) if isinstance(cur, bool) else type(cur)(v)
+    cfg = train_py_defaults(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates, **extra)
     algo = NNQL(cfg)
     env, params = algo.env, algo.env_params
 
@@ -65,6 +73,7 @@ def main(argv=None):
 
     t0 = time.time()
     run = jax.jit(algo.run, static_argnums=1)
+    refresh = jax.jit(algo.refresh_maps)
     rs = jax.jit(algo.init)(jax.random.PRNGKey(args.seed))
     jax.block_until_ready(rs)
     curve, train_time, eval_time = [], 0.0, 0.0
@@ -75,7 +84,12 @@ def main(argv=None):
     while update < cfg.num_updates:
         length = 10 if int(rs.episodes) < 500 else min(args.chunk, cfg.num_updates - update)
         length = min(length, cfg.num_updates - update)
+        r = cfg.maps_refresh_every
+        if r:  # redraw the maps exactly where train.py does (chunk_plan)
+            length = min(length, (update // r + 1) * r - update)
         ts = time.time()
+        if r and update > 0 and update % r == 0:
+            rs = refresh(rs)
         rs, _ = run(rs, length)
         jax.block_until_ready(rs)
         train_time += time.time() - ts

@@ -50,7 +50,9 @@ class NNQLConfig:
     optimizer: Literal["sgd", "adam"] = "adam"
     """optax optimizer for the network fit"""
     lr: float = 1e-3
-    """learning rate (Table 5.3)"""
+    """learning rate (Table 5.3), at the start"""
+    lr_end: float = 1e-4
+    """learning rate at the last update (linear decay from `lr`; = lr for a constant rate)"""
     batch_size: int = 512
     """transitions per SGD step, drawn from the replay store"""
     updates_per_step: int = 1
@@ -65,8 +67,8 @@ class NNQLConfig:
     """initial Boltzmann temperature T (Q scaled to [0, 1])"""
     temperature_decay: float = 0.85
     """T multiplier per round (completed episodes / n_envs)"""
-    temperature_min: float = 0.002
-    """floor of T"""
+    temperature_min: float = 0.02
+    """floor of T (a floor too low lets the greedy policy drift late in training)"""
     epsilon: float = 1.0
     """initial ε (Table 5.3)"""
     epsilon_decay: float = 0.995
@@ -106,12 +108,22 @@ class NNQLConfig:
         need(0.0 <= self.gamma < 1.0, "gamma", "[0, 1)")
         need(0.0 < self.beta <= 1.0, "beta", "(0, 1]")
         need(self.lr > 0, "lr", "> 0")
+        need(self.lr_end > 0, "lr_end", "> 0")
         need(self.batch_size >= 1, "batch_size", "integers >= 1")
         need(self.updates_per_step >= 1, "updates_per_step", "integers >= 1")
         need(self.replay_capacity >= 0, "replay_capacity", "integers >= 0")
         need(self.target_update_every >= 1, "target_update_every", "integers >= 1")
         need(self.maps_refresh_every >= 0, "maps_refresh_every", "integers >= 0")
         return self
+
+
+def train_py_defaults(**overrides) -> NNQLConfig:
+    """The configuration ``python train.py`` runs with no arguments (benchmarks/nnql_learning.py
+    measures it): sparse reward + progress (docs/DESIGN.md), larger batches and a map refresh,
+    which kept the greedy policy steadier between checkpoints than the library defaults."""
+    base = dict(env="thesis-250", n_envs=1024, num_updates=2500, batch_size=2048, maps_refresh_every=1000,
+                reward="sparse", progress_weight=0.1)
+    return NNQLConfig(**{**base, **overrides})
 
 
 class QNetwork(nn.Module):
@@ -174,8 +186,10 @@ class NNQL:
         if not config.safe_rule:
             self.env_params = self.env_params.replace(safe_rule=False)
         self.net = QNetwork(config.hidden, config.activation)
-        tx = optax.adam(config.lr) if config.optimizer == "adam" else optax.sgd(config.lr)
-        self.tx = tx
+        # Linear decay from lr to lr_end over the run (per SGD step): the greedy policy of a
+        # constant-rate run keeps flipping between checkpoints; a decaying rate lets it settle.
+        lr = optax.linear_schedule(config.lr, config.lr_end, config.num_updates * config.updates_per_step)
+        self.tx = optax.adam(lr) if config.optimizer == "adam" else optax.sgd(lr)
 
     # -- pieces -----------------------------------------------------------------------------
     def q_values(self, params, obs):
