@@ -98,12 +98,3 @@ def sense_all(key: jax.Array, pos: jax.Array, theta: jax.Array, target, m: Map, 
         dist = jnp.clip(dist, 0.0, params.max_range)
     dist = jnp.maximum(dist, params.min_range)
     return dist, lab, visible
-
-
-def goal_visible(pos: jax.Array, target: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Array:
-    """I_t of eq. 5.13: the goal is within range of the rim and nothing blocks the line of sight."""
-    delta = target - pos
-    dist = jnp.linalg.norm(delta)
-    d = (delta / jnp.maximum(dist, 1e-9))[None, :]
-    t, _ = cast(pos, d, m, discs, params)
-    return (dist - params.robot_radius <= params.max_range) & (t[0] >= dist)

@@ -39,39 +39,6 @@ def coarsen_free(free: jax.Array, f: int) -> jax.Array:
     return pad.reshape(hp // f, f, wp // f, f).all(axis=(1, 3))
 
 
-def _shift(a: jax.Array, dy: int, dx: int) -> jax.Array:
-    """a shifted by (dy, dx) with zeros (False) shifted in."""
-    h, w = a.shape
-    out = jnp.zeros_like(a)
-    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
-    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
-    return out.at[yd, xd].set(a[ys, xs])
-
-
-def flood_fill(free: jax.Array, seed: jax.Array, max_iters: int, unroll: int = 8) -> jax.Array:
-    """Cells [H, W] reachable from ``seed`` through ``free`` by 4-connected moves.
-
-    A ``while_loop`` that stops when nothing changes or after ``max_iters`` dilations (bounded).
-    """
-    def body(carry):
-        reach, _, it = carry
-        new = reach
-        for _ in range(unroll):
-            grown = new
-            for dy, dx in _CROSS:
-                grown = grown | _shift(new, dy, dx)
-            new = grown & free
-        return new, jnp.any(new != reach), it + unroll
-
-    def cond(carry):
-        _, changed, it = carry
-        return changed & (it < max_iters)
-
-    reach0 = seed & free
-    reach, _, _ = jax.lax.while_loop(cond, body, (reach0, jnp.bool_(True), jnp.int32(0)))
-    return reach
-
-
 def pack_bits(mask: jax.Array) -> jax.Array:
     """Bool [H, W] -> uint32 [H, ceil(W/32)], column 32k+b in bit b of word k."""
     h, w = mask.shape
@@ -81,7 +48,9 @@ def pack_bits(mask: jax.Array) -> jax.Array:
 
 
 def flood_fill_bits(free: jax.Array, seed: jax.Array, max_iters: int, unroll: int = 8) -> jax.Array:
-    """``flood_fill`` on bit-packed rows (32 cells per uint32 op): the generators' fast path.
+    """Cells reachable from ``seed`` through ``free`` by 4-connected moves, on bit-packed rows
+    (32 cells per uint32 op). A ``while_loop`` that stops when nothing changes or after
+    ``max_iters`` dilations (bounded).
 
     Args: free, seed as packed uint32 [H, NW]. Returns the packed reachable set.
     """
