@@ -1,8 +1,10 @@
 """Train a jaxnav learner: ``python train.py`` (NNQL on the thesis profile, CPU, ~1 minute).
 
+``--algo NAME`` picks the learner (every entry of ``jaxnav.run.trainer.ALGOS``); its options are
+``--NAME.FIELD`` (``python train.py --help`` lists them all with meanings and defaults).
+``--backend mjx`` swaps the world backend for any learner.
 Writes ``runs/<run-name>/``: config.json, metrics.jsonl, Orbax checkpoints, Fig. 5.3/5.4 plots.
 ``--resume runs/<run-name>`` continues from the latest checkpoint; Ctrl-C saves one first.
-Every option: ``python train.py --help``.
 """
 from __future__ import annotations
 
@@ -15,19 +17,19 @@ from typing import Literal, Optional
 
 import tyro
 
-from jaxnav.algos.nnql import NNQLConfig, train_py_defaults
+from jaxnav.run import trainer
 
 
 @dataclass(frozen=True)
-class Args:
-    """Train NNQL (thesis Alg. 5.4) on N parallel robots and maps; see README.md."""
+class Common:
+    """Train a jaxnav learner on N parallel robots and maps (see README.md)."""
 
-    nnql: NNQLConfig = field(default_factory=train_py_defaults)
-    """the learner's hyper-parameters"""
-    algo: Literal["nnql"] = "nnql"
+    algo: str = "nnql"
     """learner to train"""
+    backend: Optional[str] = None
+    """world backend for the learner ('raycast' or 'mjx'; default: the learner config's, 'raycast')"""
     seed: int = 0
-    """PRNG seed of the run (maps, network init, exploration)"""
+    """PRNG seed of the run (maps, initial parameters, exploration)"""
     run_name: Optional[str] = None
     """folder name under --runs-dir (default {env}__{algo}__{seed}__{time})"""
     runs_dir: Path = Path("runs")
@@ -42,9 +44,21 @@ class Args:
     """show the progress bar"""
 
 
+def _args_class():
+    """``Common`` plus one nested config per learner, with ``--algo`` restricted to the registered names."""
+    names = tuple(trainer.ALGOS)
+    fields = [("algo", Literal[names], dataclasses.field(default="nnql", metadata={})),
+              ("backend", Optional[Literal[tuple(__import__("jaxnav").BACKENDS)]], dataclasses.field(default=None))]
+    for name, (_, cfg_cls, defaults) in trainer.ALGOS.items():
+        fields.append((name, cfg_cls, dataclasses.field(default_factory=defaults)))
+    cls = dataclasses.make_dataclass("Args", fields, bases=(Common,), frozen=True)
+    cls.__doc__ = Common.__doc__
+    return cls
+
+
 def main(argv=None) -> int:
-    args = tyro.cli(Args, args=argv)
-    from jaxnav.run import checkpoint, trainer
+    args = tyro.cli(_args_class(), args=argv)
+    from jaxnav.run import checkpoint
 
     if args.chunk < 1:
         print(f"error: --chunk={args.chunk}: allowed values are integers >= 1", file=sys.stderr)
@@ -52,19 +66,22 @@ def main(argv=None) -> int:
     if args.checkpoint_every < 1:
         print(f"error: --checkpoint-every={args.checkpoint_every}: allowed values are integers >= 1", file=sys.stderr)
         return 2
+    cfg = getattr(args, args.algo)
+    if args.backend is not None:
+        cfg = dataclasses.replace(cfg, backend=args.backend)
     try:
-        args.nnql.validate()
+        cfg.validate()
     except ValueError as e:
-        print(f"error: {e}".replace("--", "--nnql."), file=sys.stderr)
+        print(f"error: {e}".replace("--", f"--{args.algo}."), file=sys.stderr)
         return 2
     if args.resume is not None:
         run_dir = args.resume
     else:
-        name = args.run_name or f"{args.nnql.env.replace(':', '_').replace('/', '_')}__{args.algo}__{args.seed}__{int(time.time())}"
+        name = args.run_name or f"{cfg.env.replace(':', '_').replace('/', '_')}__{args.algo}__{args.seed}__{int(time.time())}"
         run_dir = args.runs_dir / name
     try:
         t0 = time.time()
-        trainer.train(run_dir, args.algo, dataclasses.asdict(args.nnql), args.seed, chunk=args.chunk,
+        trainer.train(run_dir, args.algo, dataclasses.asdict(cfg), args.seed, chunk=args.chunk,
                       checkpoint_every=args.checkpoint_every, resume=args.resume is not None, progress=args.progress)
     except checkpoint.CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)

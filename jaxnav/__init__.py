@@ -4,7 +4,7 @@
 map, so ``jax.vmap`` over keys runs thousands of robots on thousands of maps.
 """
 from jaxnav.env import OBS_SIZE, NavEnv
-from jaxnav.registry import PROFILES, make
+from jaxnav.registry import BACKENDS, PROFILES, make
 from jaxnav.types import (ACTION_NAMES, CS, DS, FS, NUM_ACTIONS, NUM_RAYS, OBJECT, SS, WALL, WS, Discs,
                           EnvParams, EnvState, Map)
 

@@ -134,3 +134,25 @@ def test_restore_rejects_a_different_config(tmp_path):
     other = trainer.make_algo("nnql", dict(TINY, hidden=16))
     with pytest.raises(checkpoint.CheckpointError, match="does not match"):
         checkpoint.restore(tmp_path, trainer.abstract_state(other))
+
+
+def test_ctrl_c_saves_a_checkpoint(tmp_path):
+    """SIGINT mid-run: the chunk in flight finishes, train.py saves it and exits 130 with the resume command."""
+    import signal
+    import time
+
+    args = [a if a != "40" else "100000" for a in TINY_ARGS]  # a budget it will not finish
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "train.py", *args, "--runs-dir", str(tmp_path), "--run-name", "cut",
+                             "--checkpoint-every", "1000"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    metrics = tmp_path / "cut" / "metrics.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and len(files.read_metrics(metrics)) < 2:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert "resume with: python train.py --resume" in err
+    steps = checkpoint.complete_steps(tmp_path / "cut" / "checkpoints")
+    assert steps and steps[-1] >= 40 and steps[-1] % 20 == 0

@@ -35,6 +35,8 @@ class NNQLConfig:
 
     env: str = "thesis-250"
     """env profile (jaxnav.make name or scene:PATH)"""
+    backend: str = "raycast"
+    """world backend: 'raycast' (exact 2-D, default) or 'mjx' (MuJoCo MJX physics)"""
     n_envs: int = 1024
     """robots (and maps) trained in parallel"""
     num_updates: int = 2000
@@ -102,6 +104,7 @@ class NNQLConfig:
         need(self.exploration in ("boltzmann", "epsilon"), "exploration", "'boltzmann', 'epsilon'")
         need(self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
         need(self.progress_weight >= 0, "progress_weight", ">= 0")
+        need(self.backend in jaxnav.BACKENDS, "backend", ", ".join(map(repr, jaxnav.BACKENDS)))
         need(self.n_envs >= 1, "n_envs", "integers >= 1")
         need(self.num_updates >= 1, "num_updates", "integers >= 1")
         need(self.hidden >= 1, "hidden", "integers >= 1")
@@ -182,7 +185,7 @@ class NNQL:
     def __init__(self, config: NNQLConfig, env_overrides: dict | None = None):
         self.config = config.validate()
         overrides = dict(reward=config.reward, progress_weight=config.progress_weight, **(env_overrides or {}))
-        self.env, self.env_params = jaxnav.make(config.env, **overrides)
+        self.env, self.env_params = jaxnav.make(config.env, backend=config.backend, **overrides)
         if not config.safe_rule:
             self.env_params = self.env_params.replace(safe_rule=False)
         self.net = QNetwork(config.hidden, config.activation)

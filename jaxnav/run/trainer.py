@@ -1,14 +1,24 @@
 """The chunked training driver shared by ``train.py`` and the tests.
 
-Training is one jitted ``lax.scan`` per chunk of update steps (``NNQL.run``); this loop only
+Training is one jitted ``lax.scan`` per chunk of update steps (``algo.run``); this loop only
 runs chunks, shows progress, appends metrics, saves Orbax checkpoints and the figures.
-Interrupt (Ctrl-C) saves the last completed chunk before exiting; ``resume`` continues from the
-latest checkpoint and follows the same chunk plan, so the result equals an uninterrupted run.
+Ctrl-C (SIGINT) sets a flag: the chunk in flight finishes, a checkpoint is saved and
+``Interrupted`` is raised (a second Ctrl-C stops at once, saving the last finished chunk).
+A flag rather than ``KeyboardInterrupt`` because the exception can land inside Orbax's or
+XLA's own threads and event loops, where it was sometimes swallowed. ``resume`` continues from
+the latest checkpoint and follows the same chunk plan, so the result equals an uninterrupted run.
+
+The learner protocol (every entry of ``ALGOS``): a class built from its frozen config dataclass
+(fields ``env``, ``backend``, ``n_envs``, ``num_updates``, ``maps_refresh_every``,
+``exploration`` and a ``validate()``), with ``init(key) -> state``, ``run(state, n) -> (state,
+metrics per step)``, ``refresh_maps(state)``, ``policy(state.params)`` and ``env``/``env_params``.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -19,13 +29,48 @@ import numpy as np
 from jaxnav.algos.nnql import NNQL, NNQLConfig, chunk_plan
 from jaxnav.run import checkpoint, files
 
-ALGOS = {"nnql": (NNQL, NNQLConfig)}
+from jaxnav.algos.nnql import train_py_defaults as nnql_defaults
+
+# name -> (learner class, config class, the config ``python train.py --algo NAME`` starts from)
+ALGOS = {"nnql": (NNQL, NNQLConfig, nnql_defaults)}
+
+
+class Interrupted(KeyboardInterrupt):
+    """Training stopped by Ctrl-C after saving a checkpoint at ``update``."""
+
+    def __init__(self, run_dir, update: int):
+        super().__init__(f"interrupted at update {update}")
+        self.run_dir, self.update = run_dir, update
+
+
+class _SigintFlag:
+    """Turns the first SIGINT into a flag checked between chunks; restores the handler on exit."""
+
+    def __init__(self):
+        self.set, self._old = False, None
+
+    def _handle(self, signum, frame):
+        if self.set:  # second Ctrl-C: stop now
+            raise KeyboardInterrupt
+        self.set = True
+        print("\nCtrl-C: finishing the current chunk, then saving a checkpoint (Ctrl-C again to stop now)",
+              flush=True)
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
 
 
 def make_algo(algo: str, config_dict: dict):
     if algo not in ALGOS:
         raise ValueError(f"algo={algo!r}: allowed values are {', '.join(map(repr, ALGOS))}")
-    cls, cfg_cls = ALGOS[algo]
+    cls, cfg_cls, _ = ALGOS[algo]
     names = {f.name for f in dataclasses.fields(cfg_cls)}
     unknown = sorted(set(config_dict) - names)
     if unknown:
@@ -100,33 +145,43 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
     t_start = time.time()
     update = start
     n_chunks = 0
-    try:
-        for length, refresh in plan:
-            t0 = time.time()
-            if refresh:
-                rs = refresh_fn(rs)
-            new_rs, m = run_fn(rs, length)
-            jax.block_until_ready(new_rs)
-            rs, update = new_rs, update + length
-            n_chunks += 1
-            dt = time.time() - t0
-            row = _chunk_row(m, update, update * cfg.n_envs, wall0 + time.time() - t_start, cfg.n_envs, dt)
-            files.append_metrics(metrics_path, row)
-            if bar is not None:
-                bar.update(length)
-                bar.set_postfix(sps=f"{row['steps_per_s']:,.0f}", succ=f"{row['success_rate'] or 0:.2f}",
-                                explore=f"{row['explore']:.4f}")
-            if n_chunks % checkpoint_every == 0 or update == end:
-                checkpoint.save(mngr, update, rs, dict(meta_base, update=update, env_steps=update * cfg.n_envs,
-                                                       wall_time=wall0 + time.time() - t_start))
-    except KeyboardInterrupt:
-        if bar is not None:
-            bar.close()
-        print(f"\ninterrupted: saving a checkpoint at update {update} in {ckpt_dir}")
+
+    def save():
         checkpoint.save(mngr, update, rs, dict(meta_base, update=update, env_steps=update * cfg.n_envs,
                                                wall_time=wall0 + time.time() - t_start))
-        mngr.close()
-        raise
+
+    with _SigintFlag() as sigint:
+        try:
+            for length, refresh in plan:
+                t0 = time.time()
+                if refresh:
+                    rs_in = refresh_fn(rs)
+                else:
+                    rs_in = rs
+                new_rs, m = run_fn(rs_in, length)
+                jax.block_until_ready(new_rs)
+                rs, update = new_rs, update + length
+                n_chunks += 1
+                dt = time.time() - t0
+                row = _chunk_row(m, update, update * cfg.n_envs, wall0 + time.time() - t_start, cfg.n_envs, dt)
+                files.append_metrics(metrics_path, row)
+                if bar is not None:
+                    bar.update(length)
+                    bar.set_postfix(sps=f"{row['steps_per_s']:,.0f}", succ=f"{row['success_rate'] or 0:.2f}",
+                                    explore=f"{row['explore']:.4f}")
+                if sigint.set:
+                    break
+                if n_chunks % checkpoint_every == 0 or update == end:
+                    save()
+        except KeyboardInterrupt:  # second Ctrl-C mid-chunk: keep the last finished chunk
+            sigint.set = True
+        if sigint.set:
+            if bar is not None:
+                bar.close()
+            print(f"\ninterrupted: saving a checkpoint at update {update} in {ckpt_dir}", flush=True)
+            save()
+            mngr.close()
+            raise Interrupted(run_dir, update)
     if bar is not None:
         bar.close()
     mngr.close()
