@@ -42,6 +42,17 @@ class Common:
     """chunks between checkpoints (the last chunk is always saved)"""
     progress: bool = True
     """show the progress bar"""
+    devices: str = "all"
+    """devices to shard the robot batch over: 'all' or a count N (1 = the single-device path)"""
+    distributed: Literal["off", "env", "auto"] = "off"
+    """multi-host start: 'off', 'env' (--coordinator/--num-processes/--process-id or JAX_COORDINATOR_ADDRESS,
+    JAX_NUM_PROCESSES, JAX_PROCESS_ID) or 'auto' (JAX's cluster detection: SLURM, MPI, TPU)"""
+    coordinator: Optional[str] = None
+    """multi-host: address host:port of process 0 (with --distributed env)"""
+    num_processes: Optional[int] = None
+    """multi-host: number of processes (with --distributed env)"""
+    process_id: Optional[int] = None
+    """multi-host: this process's id 0..num_processes-1 (with --distributed env)"""
 
 
 def _args_class():
@@ -66,6 +77,14 @@ def main(argv=None) -> int:
     if args.checkpoint_every < 1:
         print(f"error: --checkpoint-every={args.checkpoint_every}: allowed values are integers >= 1", file=sys.stderr)
         return 2
+    from jaxnav.run import sharding
+
+    try:
+        sharding.initialize(args.distributed, args.coordinator, args.num_processes, args.process_id)
+        n_dev = len(sharding.select_devices(args.devices))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     cfg = getattr(args, args.algo)
     if args.backend is not None:
         cfg = dataclasses.replace(cfg, backend=args.backend)
@@ -73,6 +92,10 @@ def main(argv=None) -> int:
         cfg.validate()
     except ValueError as e:
         print(f"error: {e}".replace("--", f"--{args.algo}."), file=sys.stderr)
+        return 2
+    if args.resume is None and cfg.n_envs % n_dev:
+        print(f"error: --{args.algo}.n-envs={cfg.n_envs} does not divide by the {n_dev} devices: allowed values "
+              f"are multiples of {n_dev} (or pass --devices with a divisor of {cfg.n_envs})", file=sys.stderr)
         return 2
     if args.resume is not None:
         run_dir = args.resume
@@ -82,8 +105,9 @@ def main(argv=None) -> int:
     try:
         t0 = time.time()
         trainer.train(run_dir, args.algo, dataclasses.asdict(cfg), args.seed, chunk=args.chunk,
-                      checkpoint_every=args.checkpoint_every, resume=args.resume is not None, progress=args.progress)
-    except checkpoint.CheckpointError as e:
+                      checkpoint_every=args.checkpoint_every, resume=args.resume is not None, progress=args.progress,
+                      devices=args.devices)
+    except (checkpoint.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

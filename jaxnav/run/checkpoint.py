@@ -104,7 +104,11 @@ def restore(directory, abstract_state: Any, step: int | None = None) -> tuple[An
     d = _abs(directory)
     mngr = ocp.CheckpointManager(d, item_names=("state", "meta"))
     leaves, treedef = jax.tree.flatten(abstract_state)
-    target = _to_items([ocp.utils.to_shape_dtype_struct(x) for x in leaves])
+    # Leaves without a sharding restore onto the first local device, whatever layout saved them
+    # (a checkpoint written on a 4-device mesh restores on one device and vice versa).
+    one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    target = _to_items([jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None) or one)
+                        for x in leaves])
     try:
         items = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
         full = [items[f"{i:05d}"] if x.size > 0 else jax.numpy.zeros(x.shape, x.dtype) for i, x in enumerate(leaves)]

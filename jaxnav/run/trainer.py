@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.algos.nnql import NNQL, NNQLConfig, chunk_plan
-from jaxnav.run import checkpoint, files
+from jaxnav.run import checkpoint, files, sharding
 
 from jaxnav.algos.nnql import train_py_defaults as nnql_defaults
 
@@ -83,6 +83,35 @@ def abstract_state(algo):
     return jax.eval_shape(algo.init, jax.random.PRNGKey(0))
 
 
+class Layout:
+    """Where the runner state lives: one device (today's path, no sharding) or a ``batch`` mesh.
+
+    ``devices``: ``"all"`` or a count (``sharding.select_devices``). ``init``, ``run``, ``refresh``
+    and ``abstract`` are the learner's functions jitted for that layout.
+    """
+
+    def __init__(self, algo, devices="all"):
+        self.devices = sharding.select_devices(devices)
+        self.n = len(self.devices)
+        abstract = abstract_state(algo)
+        if self.n == 1:
+            self.shardings = None
+            self.abstract = abstract
+            self.init = jax.jit(algo.init)
+            self.run = jax.jit(algo.run, static_argnums=1)
+            self.refresh = jax.jit(algo.refresh_maps)
+            return
+        sharding.check_batch(algo.config.n_envs, self.n)
+        self.mesh = sharding.make_mesh(self.devices)
+        fields = getattr(algo, "batched_fields", sharding.DEFAULT_BATCHED_FIELDS)
+        sh = sharding.state_shardings(abstract, self.mesh, algo.config.n_envs, fields)
+        self.shardings = sh
+        self.abstract = sharding.with_shardings(abstract, sh)
+        self.init = jax.jit(algo.init, out_shardings=sh)
+        self.run = jax.jit(algo.run, static_argnums=1, out_shardings=(sh, None))
+        self.refresh = jax.jit(algo.refresh_maps, out_shardings=sh)
+
+
 def _chunk_row(m, update, env_steps, wall, n_envs, dt):
     m = jax.tree.map(np.asarray, m)
     ep = int(m["episodes"].sum())
@@ -100,8 +129,12 @@ def _chunk_row(m, update, env_steps, wall, n_envs, dt):
 
 
 def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, checkpoint_every: int = 4,
-          resume: bool = False, progress: bool = True, stop_after: int | None = None, plots: bool = True):
+          resume: bool = False, progress: bool = True, stop_after: int | None = None, plots: bool = True,
+          devices="all"):
     """Train into ``run_dir``; returns the final runner state.
+
+    ``devices``: ``"all"`` or a count; with more than one the robot batch is sharded over a mesh
+    of them (``jaxnav/run/sharding.py``); only process 0 writes config, metrics and plots.
 
     ``stop_after`` (update steps) ends the run early as an interruption would (for tests).
     """
@@ -117,28 +150,30 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
         chunk = saved.get("chunk", chunk)
     algo = make_algo(algo_name, config)
     cfg = algo.config
+    layout = Layout(algo, devices)
+    primary = sharding.is_primary()
     run_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
+    if not resume and primary:
         files.write_json(run_dir / "config.json", {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed,
                                                     "chunk": chunk, "format_version": checkpoint.FORMAT_VERSION})
     mngr = checkpoint.manager(ckpt_dir)
-    meta_base = {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed}
-    run_fn = jax.jit(algo.run, static_argnums=1)
-    refresh_fn = jax.jit(algo.refresh_maps)
+    meta_base = {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed, "n_devices": layout.n}
+    run_fn, refresh_fn = layout.run, layout.refresh
     if resume:
-        rs, meta = checkpoint.restore(ckpt_dir, abstract_state(algo))
+        rs, meta = checkpoint.restore(ckpt_dir, layout.abstract)
         start = int(meta["update"])
         wall0 = float(meta.get("wall_time", 0.0))
-        files.truncate_metrics(metrics_path, start)
+        if primary:
+            files.truncate_metrics(metrics_path, start)
     else:
-        rs = jax.jit(algo.init)(jax.random.PRNGKey(seed))
+        rs = layout.init(jax.random.PRNGKey(seed))
         start, wall0 = 0, 0.0
-        if metrics_path.exists():
+        if metrics_path.exists() and primary:
             metrics_path.unlink()
     end = cfg.num_updates if stop_after is None else min(cfg.num_updates, stop_after)
     plan = chunk_plan(cfg, start, end - start, chunk)
     bar = None
-    if progress:
+    if progress and primary:
         from tqdm import tqdm
         bar = tqdm(total=cfg.num_updates, initial=start, unit="upd", dynamic_ncols=True,
                    desc=f"{algo_name} {cfg.env}")
@@ -164,7 +199,8 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
                 n_chunks += 1
                 dt = time.time() - t0
                 row = _chunk_row(m, update, update * cfg.n_envs, wall0 + time.time() - t_start, cfg.n_envs, dt)
-                files.append_metrics(metrics_path, row)
+                if primary:
+                    files.append_metrics(metrics_path, row)
                 if bar is not None:
                     bar.update(length)
                     bar.set_postfix(sps=f"{row['steps_per_s']:,.0f}", succ=f"{row['success_rate'] or 0:.2f}",
@@ -185,7 +221,7 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
     if bar is not None:
         bar.close()
     mngr.close()
-    if plots:
+    if plots and primary:
         write_training_plots(run_dir)
     return rs, algo
 
