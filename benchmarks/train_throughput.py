@@ -50,15 +50,24 @@ def main(argv=None) -> int:
     p.add_argument("--variant", action="append", default=None,
                    help="name:FIELD=VALUE,... over train_py_defaults (default: the defaults only)")
     p.add_argument("--no-env-only", action="store_true", help="skip the random-action env-only rows")
+    p.add_argument("--devices", type=int, nargs="+", default=[1],
+                   help="device counts to shard the robot batch over (jaxnav.run.sharding; 1 = unsharded)")
+    p.add_argument("--cpu-devices", type=int, default=0,
+                   help="split the CPU into this many fake XLA devices first (shows the sharded code path)")
     p.add_argument("--name", default="train_throughput")
     p.add_argument("--no-save", action="store_true")
     args = p.parse_args(argv)
+    if args.cpu_devices:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={args.cpu_devices}")
+        os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
     import jax
     import jax.numpy as jnp
 
     import _machine
     from jaxnav.algos.nnql import NNQL, train_py_defaults
+    from jaxnav.run.trainer import Layout
 
     variants = [parse_variant(v) for v in (args.variant or ["default:"])]
     rows = []
@@ -77,22 +86,26 @@ def main(argv=None) -> int:
         return first, times, out
 
     for n in args.n_envs:
-        for vname, over in variants:
+        for (vname, over), n_dev in [(v, d) for v in variants for d in args.devices]:
             cfg = train_py_defaults(n_envs=n, num_updates=10 ** 6, **over)
             algo = NNQL(cfg)
-            rs = jax.jit(algo.init)(jax.random.PRNGKey(0))
-            # Fill the replay store past learning_starts so every timed step runs SGD.
-            run = jax.jit(algo.run, static_argnums=1, donate_argnums=0)
+            layout = Layout(algo, n_dev)
+            rs = layout.init(jax.random.PRNGKey(0))
+            if n_dev == 1:
+                run = jax.jit(algo.run, static_argnums=1, donate_argnums=0)
+            else:
+                run = jax.jit(algo.run, static_argnums=1, donate_argnums=0, out_shardings=(layout.shardings, None))
             t0 = time.perf_counter()
             compiled = run.lower(rs, args.steps).compile()
             compile_s = time.perf_counter() - t0
             first, times, m = timed(lambda s: compiled(s), rs)
             best = min(times)
-            rows.append({"n_envs": n, "variant": vname, "overrides": over, "compile_s": round(compile_s, 2),
+            rows.append({"n_envs": n, "variant": vname, "devices": n_dev, "overrides": over,
+                         "compile_s": round(compile_s, 2),
                          "first_call_s": round(first, 3), "best_s": best, "median_s": statistics.median(times),
                          "ms_per_update": 1e3 * best / args.steps,
                          "steps_per_s": n * args.steps / best, "loss_last": float(m["loss"][-1])})
-            print(f"N={n:>7} {vname:>12}: {rows[-1]['steps_per_s']:>14,.0f} env steps/s (with learning), "
+            print(f"N={n:>7} {vname:>12} x{n_dev} dev: {rows[-1]['steps_per_s']:>14,.0f} env steps/s (with learning), "
                   f"{rows[-1]['ms_per_update']:.3f} ms/update, compile {compile_s:.1f} s", flush=True)
             del rs, compiled
         if not args.no_env_only:
@@ -117,7 +130,8 @@ def main(argv=None) -> int:
             compile_s = time.perf_counter() - t0
             first, times, _ = timed(lambda c: compiled(c), (st, jnp.zeros((n,))))
             best = min(times)
-            rows.append({"n_envs": n, "variant": "env-only", "overrides": {}, "compile_s": round(compile_s, 2),
+            rows.append({"n_envs": n, "variant": "env-only", "devices": 1, "overrides": {},
+                         "compile_s": round(compile_s, 2),
                          "first_call_s": round(first, 3), "best_s": best, "median_s": statistics.median(times),
                          "ms_per_update": 1e3 * best / args.steps, "steps_per_s": n * args.steps / best,
                          "loss_last": None})
@@ -125,9 +139,9 @@ def main(argv=None) -> int:
                   f"{rows[-1]['ms_per_update']:.3f} ms/step", flush=True)
             del rs, st, obs, compiled
 
-    table = ["| N | variant | env steps/s | ms per update | compile (s) |", "|---:|---|---:|---:|---:|"]
+    table = ["| N | variant | devices | env steps/s | ms per update | compile (s) |", "|---:|---|---:|---:|---:|---:|"]
     for r in rows:
-        table.append(f"| {r['n_envs']} | {r['variant']} {r['overrides'] or ''} | {r['steps_per_s']:,.0f} | "
+        table.append(f"| {r['n_envs']} | {r['variant']} {r['overrides'] or ''} | {r['devices']} | {r['steps_per_s']:,.0f} | "
                      f"{r['ms_per_update']:.3f} | {r['compile_s']} |")
     md = "\n".join(table)
     print(md)
