@@ -12,7 +12,10 @@ training drivers redraw maps in batches between scan chunks.
 Observation (thesis eq. 5.13, 20 values, SPEC §1): ``[D_t (9 readings / R), V_t / 8
 (sector 0..8 of the sensor heading nearest the goal bearing), I_t (goal in range and in line
 of sight), U_t (9 flags: 1 = the ray hit a wall)]``. The thesis's "16" does not add up
-(9 + 1 + 1 + 9 = 20), so 20 is the default (SPEC §1).
+(9 + 1 + 1 + 9 = 20), so 20 is the default (SPEC §1). With another ray layout
+(``EnvParams.num_rays``, ``ray_fov_deg``; e.g. a 200-beam lidar for benchmarks) the readings and
+flags have ``num_rays`` entries each (``obs_size(params)`` = 2·num_rays + 2), while V_t stays the
+9-sector thesis bearing; the learners assume the 20-value layout of 9 rays.
 """
 from __future__ import annotations
 
@@ -26,7 +29,12 @@ from jaxnav.spaces import Box, Discrete
 from jaxnav.types import (FS, NUM_ACTIONS, NUM_RAYS, RAY_SPACING_DEG, SS, WALL, WS, Discs,
                           EnvParams, EnvState, Map, tree_select)
 
-OBS_SIZE = 2 * NUM_RAYS + 2  # 20
+OBS_SIZE = 2 * NUM_RAYS + 2  # 20 (the thesis's 9 rays)
+
+
+def obs_size(params: EnvParams) -> int:
+    """Observation length for ``params``' ray layout: 2·num_rays + 2 (20 for 9 rays)."""
+    return 2 * params.num_rays + 2
 
 
 def target_sector(pos: jax.Array, theta: jax.Array, target: jax.Array) -> jax.Array:
@@ -77,7 +85,7 @@ class NavEnv:
         return Discrete(NUM_ACTIONS)
 
     def observation_space(self, params: EnvParams | None = None) -> Box:
-        return Box(0.0, 1.0, (OBS_SIZE,))
+        return Box(0.0, 1.0, (obs_size(self.default_params if params is None else params),))
 
     # -- map and episode resets -------------------------------------------------------------
     def new_map(self, key: jax.Array, params: EnvParams) -> tuple[Map, Discs]:
@@ -119,7 +127,7 @@ class NavEnv:
         prop = world.state_property(d_ro, jnp.linalg.norm(m.goal - pos), params)
         state = EnvState(map=m, discs=discs, pos=pos, theta=theta, leg=jnp.int32(0), time=jnp.int32(0),
                          prop=prop, clearance=d_ro, start_prop=prop, start_clearance=d_ro, path_length=jnp.float32(0.0), turning=jnp.float32(0.0),
-                         disc_init=discs, start_theta=theta, reset_obs=jnp.zeros((OBS_SIZE,), jnp.float32))
+                         disc_init=discs, start_theta=theta, reset_obs=jnp.zeros((obs_size(params),), jnp.float32))
         obs = self.observation(key, state, params)
         return obs, state.replace(reset_obs=obs)
 

@@ -118,4 +118,6 @@ def validate_params(p: EnvParams) -> None:
     need(p.max_steps >= 1, f"max_steps={p.max_steps}: must be >= 1")
     need(p.reward in ("thesis", "sparse"), f"reward={p.reward!r}: allowed values are 'thesis', 'sparse'")
     need(p.progress_weight >= 0, f"progress_weight={p.progress_weight}: must be >= 0")
+    need(p.num_rays >= 1, f"num_rays={p.num_rays}: must be an integer >= 1")
+    need(0.0 < p.ray_fov_deg <= 360.0, f"ray_fov_deg={p.ray_fov_deg}: must be in (0, 360]")
     need(0 <= p.sensor_dropout < 1, f"sensor_dropout={p.sensor_dropout}: must be in [0, 1)")

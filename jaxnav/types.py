@@ -89,6 +89,10 @@ class EnvParams:
     sensor_noise: float = struct.field(pytree_node=False, default=0.0)  # std of additive range noise, as a fraction of R
     sensor_dropout: float = struct.field(pytree_node=False, default=0.0)  # probability that a ray returns nothing (reads R)
     ir_robotino: bool = struct.field(pytree_node=False, default=False)  # non-linear IR response (voltage ~ 1/d) with noise in volts
+    # Ray layout (static: it sets the observation's shape). The default is the thesis's 9 rays 40° apart;
+    # the observation has 2·num_rays + 2 values (20 for 9 rays: the learners assume 9).
+    num_rays: int = struct.field(pytree_node=False, default=NUM_RAYS)  # rays of the range sensor
+    ray_fov_deg: float = struct.field(pytree_node=False, default=360.0)  # 360: evenly around, ray 0 ahead, 360/num_rays apart counter-clockwise; < 360: num_rays evenly from -fov/2 to +fov/2, both ends included
     # Motion model (wheel slip, thesis §4.5.1).
     heading_noise: float = struct.field(pytree_node=False, default=0.0)  # std of the executed turn error (rad)
     step_noise: float = struct.field(pytree_node=False, default=0.0)  # std of the executed step, as a fraction of step_length
@@ -115,7 +119,7 @@ class EnvState:
     start_theta: jax.Array  # float32 []: heading at the episode start (drawn with the map)
     start_prop: jax.Array  # int32 []: p_t at the episode start
     start_clearance: jax.Array  # float32 []: d_ro at the episode start
-    reset_obs: jax.Array  # float32 [20]: observation at the episode start (auto-reset cache)
+    reset_obs: jax.Array  # float32 [2·num_rays + 2] (20 for 9 rays): observation at the episode start (auto-reset cache)
 
     @property
     def target(self) -> jax.Array:
