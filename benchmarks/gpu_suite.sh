@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Every GPU figure of the README in one device call (the device tool allows one command per call):
+#   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
+# Steps: train env learn dp ablate mjx compare. Each step has its own time limit, so one slow
+# step cannot eat the others; a step whose script is absent is skipped.
+set -u
+export PYTHONUNBUFFERED=1
+steps=("$@")
+[ ${#steps[@]} -eq 0 ] && steps=(train env learn dp ablate mjx compare)
+run() { local limit=$1; shift; echo "=== $* (limit ${limit}s)"; timeout "$limit" "$@" 2>&1 | grep -v -i "warning" ; echo "=== rc ${PIPESTATUS[0]}"; }
+for s in "${steps[@]}"; do
+  case $s in
+    train) run 150 python3 benchmarks/train_throughput.py --n-envs 4096 16384 65536 --steps 100 --repeats 3 \
+             --variant default: --variant online:replay_capacity=0 ;;
+    env) run 120 python3 benchmarks/env_throughput.py --raycast boxes --n-envs 16384 65536 131072 262144 ;;
+    learn) run 120 python3 benchmarks/nnql_learning.py ;;
+    dp) [ -f benchmarks/dp_throughput.py ] && run 90 python3 benchmarks/dp_throughput.py --batch-sizes 1 32 128 512 ;;
+    ablate) run 240 python3 benchmarks/ablations.py --quick ;;
+    mjx) [ -f benchmarks/mjx_throughput.py ] && run 120 python3 benchmarks/mjx_throughput.py ;;
+    compare) [ -f benchmarks/compare_ch6.py ] && run 200 python3 benchmarks/compare_ch6.py ;;
+    *) echo "unknown step $s" ;;
+  esac
+done
