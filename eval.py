@@ -57,8 +57,6 @@ def main(argv=None) -> int:
         return fail(f"--n-maps={args.n_maps}, --batch={args.batch}: allowed values are integers >= 1")
 
     import jax
-    import jax.numpy as jnp
-    import numpy as np
 
     from jaxnav import evaluation, viewer
     from jaxnav.run import checkpoint, files, trainer
@@ -84,14 +82,6 @@ def main(argv=None) -> int:
     policy = algo.policy(rs.params)
     print(f"loaded {algo_name} checkpoint step {step} ({meta.get('env_steps', '?')} env steps) from {ckpt_dir}")
 
-    def evaluate(p, keys, record):
-        obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
-        out, traj = evaluation.rollout(env, p, policy, obs, state, jax.random.fold_in(keys[0], 1), p.max_steps, record)
-        l_opt = jax.vmap(lambda m: evaluation.optimal_length(m, p.resolution, p.robot_radius))(state.map)
-        if p.round_trip:
-            l_opt = 2.0 * l_opt
-        return out, traj, l_opt, state.map
-
     report = {"algo": algo_name, "checkpoint": str(ckpt_dir), "step": step, "env_steps": meta.get("env_steps"),
               "env": algo.config.env, "heldout_seed": args.seed, "n_maps": args.n_maps, "device": str(jax.devices()[0])}
     scenarios = [("heldout", params)]
@@ -100,18 +90,10 @@ def main(argv=None) -> int:
     figure_maps = None
     for name, p in scenarios:
         t0 = time.time()
-        fn = jax.jit(lambda k, p=p: evaluate(p, k, 4))
         keys = evaluation.heldout_keys(args.seed, args.n_maps)
-        outs, lopts = [], []
-        for i in range(0, args.n_maps, args.batch):
-            o, traj_b, l, maps_b = fn(keys[i:i + args.batch])
-            outs.append(jax.tree.map(np.asarray, o))
-            lopts.append(np.asarray(l))
-            if i == 0 and name == "heldout":
-                figure_maps = (jax.tree.map(lambda x: np.asarray(x[:4]), maps_b), np.asarray(traj_b),
-                               {k: np.asarray(v[:4]) for k, v in o.items()})
-        out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
-        res = evaluation.summarize(out, np.concatenate(lopts))
+        res, first = evaluation.evaluate_policy(env, p, policy, keys, args.batch, record=4)
+        if name == "heldout":
+            figure_maps = first
         res["wall_time_s"] = time.time() - t0
         report[name] = res
         print(f"{name}: success {res['success']['rate']:.3f} {res['success']['ci95']}, collision "
@@ -124,7 +106,8 @@ def main(argv=None) -> int:
         m = jax.tree.map(lambda x: x[i], maps)
         n = int(o4["steps"][i]) + 1
         status = "success" if o4["success"][i] else ("collision" if o4["collision"][i] else "timeout")
-        panels.append({"m": m, "paths": [(traj[i, :n], "tab:blue", f"NNQL ({status})")], "title": f"held-out map {i}"})
+        panels.append({"m": m, "paths": [(traj[i, :n], "tab:blue", f"{algo_name} ({status})")],
+                       "title": f"held-out map {i}"})
     viewer.render_grid_png(out_dir / "fig5_2_paths.png", panels, params.resolution,
                            title=f"Fig. 5.2: greedy {algo_name} paths on four held-out maps")
     write_report(out_dir / "report.md", report)

@@ -112,3 +112,31 @@ def summarize(out: dict, l_opt) -> dict:
     m, lo, hi = mean_ci(l_opt[ok])
     res["optimal_length"] = {"mean": m, "ci95": [lo, hi]}
     return res
+
+
+def evaluate_policy(env, params, policy: Callable, keys: jax.Array, batch: int = 1000, record: int = 0):
+    """One episode of ``policy`` on each held-out map of ``keys``, in jitted batches of ``batch`` maps.
+
+    Returns ``(summary, first)``: ``summarize`` of all episodes (SPL against ``optimal_length``,
+    doubled for a round trip) and, for the first ``record`` maps of the first batch,
+    ``(maps, positions [record, max_steps + 1, 2], per-episode outputs)`` for figures.
+    """
+    def run(k):
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(k, params)
+        out, traj = rollout(env, params, policy, obs, state, jax.random.fold_in(k[0], 1), params.max_steps, record)
+        l_opt = jax.vmap(lambda m: optimal_length(m, params.resolution, params.robot_radius))(state.map)
+        if params.round_trip:
+            l_opt = 2.0 * l_opt
+        return out, traj, l_opt, jax.tree.map(lambda x: x[:record], state.map)
+
+    fn = jax.jit(run)
+    outs, lopts, first = [], [], None
+    for i in range(0, keys.shape[0], batch):
+        o, traj, l_opt, maps = fn(keys[i:i + batch])
+        o = jax.tree.map(np.asarray, o)
+        outs.append(o)
+        lopts.append(np.asarray(l_opt))
+        if first is None:
+            first = (jax.tree.map(np.asarray, maps), np.asarray(traj), {k: v[:record] for k, v in o.items()})
+    out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+    return summarize(out, np.concatenate(lopts)), first

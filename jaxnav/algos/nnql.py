@@ -15,7 +15,6 @@ Decisions the thesis leaves open (docs/DESIGN.md):
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -26,27 +25,23 @@ import optax
 from flax import struct
 
 import jaxnav
-from jaxnav import exploration, replay
+from jaxnav import replay
+from jaxnav.algos.common import LearnerConfig, ParallelEnvs, need, train_fn
 
 
 @dataclass(frozen=True)
-class NNQLConfig:
-    """NNQL hyper-parameters (defaults: thesis Table 5.3 where it gives one)."""
+class NNQLConfig(LearnerConfig):
+    """NNQL hyper-parameters (defaults: thesis Table 5.3 where it gives one); the shared fields
+    (env, robots, discount, exploration schedule, safe rule, reward) are ``common.LearnerConfig``'s."""
 
-    env: str = "thesis-250"
-    """env profile (jaxnav.make name or scene:PATH)"""
-    backend: str = "raycast"
-    """world backend: 'raycast' (exact 2-D, default) or 'mjx' (MuJoCo MJX physics)"""
-    n_envs: int = 1024
-    """robots (and maps) trained in parallel"""
-    num_updates: int = 2000
-    """update steps; each is one env step of every robot plus `updates_per_step` SGD steps"""
+    temperature: float = 0.05
+    """initial Boltzmann temperature T (Q scaled to [0, 1])"""
+    temperature_min: float = 0.02
+    """floor of T (a floor too low lets the greedy policy drift late in training)"""
     hidden: int = 8
     """hidden width of the Q-network (thesis: 8)"""
     activation: Literal["sigmoid", "relu"] = "sigmoid"
     """hidden activation (thesis eq. 5.10: sigmoid)"""
-    gamma: float = 0.99
-    """discount δ of eq. 5.18 (Table 5.3)"""
     beta: float = 1.0
     """step β of the eq. 5.18 target update"""
     optimizer: Literal["sgd", "adam"] = "adam"
@@ -63,22 +58,6 @@ class NNQLConfig:
     """size of the on-device store (0 = online: train on the current step's transitions only)"""
     replay_targets: Literal["stored", "recomputed"] = "recomputed"
     """'stored': targets frozen at collection (Alg. 5.4 line 14); 'recomputed': from the current net"""
-    exploration: Literal["boltzmann", "epsilon"] = "boltzmann"
-    """action selection while training (eq. 5.15 or ε-greedy)"""
-    temperature: float = 0.05
-    """initial Boltzmann temperature T (Q scaled to [0, 1])"""
-    temperature_decay: float = 0.85
-    """T multiplier per round (completed episodes / n_envs)"""
-    temperature_min: float = 0.02
-    """floor of T (a floor too low lets the greedy policy drift late in training)"""
-    epsilon: float = 1.0
-    """initial ε (Table 5.3)"""
-    epsilon_decay: float = 0.995
-    """ε multiplier per round (Table 5.3)"""
-    epsilon_min: float = 0.01
-    """floor of ε (Table 5.3)"""
-    safe_rule: bool = True
-    """thesis §5.3.6: the goal-seeking rule drives in SS and those steps are not trained on"""
     target_network: bool = False
     """bootstrap from a periodically copied target network (DQN variant, ablation)"""
     target_update_every: int = 200
@@ -87,36 +66,20 @@ class NNQLConfig:
     """double Q-learning: online net picks a', target net values it (DQN variant)"""
     learning_starts: int = 2048
     """stored transitions before SGD starts"""
-    maps_refresh_every: int = 0
-    """update steps between redraws of all training maps (0 = keep the first maps)"""
-    reward: Literal["thesis", "sparse"] = "thesis"
-    """Table 5.1 ('thesis') or +1 goal / -1 collision ('sparse')"""
-    progress_weight: float = 0.0
-    """reward per step length of progress toward the goal, added to either reward"""
 
     def validate(self) -> "NNQLConfig":
-        def need(ok, field, allowed):
-            if not ok:
-                raise ValueError(f"--{field.replace('_', '-')}={getattr(self, field)!r}: allowed values are {allowed}")
-        need(self.activation in ("sigmoid", "relu"), "activation", "'sigmoid', 'relu'")
-        need(self.optimizer in ("sgd", "adam"), "optimizer", "'sgd', 'adam'")
-        need(self.replay_targets in ("stored", "recomputed"), "replay_targets", "'stored', 'recomputed'")
-        need(self.exploration in ("boltzmann", "epsilon"), "exploration", "'boltzmann', 'epsilon'")
-        need(self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
-        need(self.progress_weight >= 0, "progress_weight", ">= 0")
-        need(self.backend in jaxnav.BACKENDS, "backend", ", ".join(map(repr, jaxnav.BACKENDS)))
-        need(self.n_envs >= 1, "n_envs", "integers >= 1")
-        need(self.num_updates >= 1, "num_updates", "integers >= 1")
-        need(self.hidden >= 1, "hidden", "integers >= 1")
-        need(0.0 <= self.gamma < 1.0, "gamma", "[0, 1)")
-        need(0.0 < self.beta <= 1.0, "beta", "(0, 1]")
-        need(self.lr > 0, "lr", "> 0")
-        need(self.lr_end > 0, "lr_end", "> 0")
-        need(self.batch_size >= 1, "batch_size", "integers >= 1")
-        need(self.updates_per_step >= 1, "updates_per_step", "integers >= 1")
-        need(self.replay_capacity >= 0, "replay_capacity", "integers >= 0")
-        need(self.target_update_every >= 1, "target_update_every", "integers >= 1")
-        need(self.maps_refresh_every >= 0, "maps_refresh_every", "integers >= 0")
+        self.validate_common()
+        need(self, self.activation in ("sigmoid", "relu"), "activation", "'sigmoid', 'relu'")
+        need(self, self.optimizer in ("sgd", "adam"), "optimizer", "'sgd', 'adam'")
+        need(self, self.replay_targets in ("stored", "recomputed"), "replay_targets", "'stored', 'recomputed'")
+        need(self, self.hidden >= 1, "hidden", "integers >= 1")
+        need(self, 0.0 < self.beta <= 1.0, "beta", "(0, 1]")
+        need(self, self.lr > 0, "lr", "> 0")
+        need(self, self.lr_end > 0, "lr_end", "> 0")
+        need(self, self.batch_size >= 1, "batch_size", "integers >= 1")
+        need(self, self.updates_per_step >= 1, "updates_per_step", "integers >= 1")
+        need(self, self.replay_capacity >= 0, "replay_capacity", "integers >= 0")
+        need(self, self.target_update_every >= 1, "target_update_every", "integers >= 1")
         return self
 
 
@@ -177,48 +140,22 @@ class RunnerState:
     ep_return: jax.Array  # [N] running return of each robot's episode
 
 
-class NNQL:
-    """The NNQL learner: ``init(key)``, ``run(state, n)`` (n update steps), ``refresh_maps``."""
+class NNQL(ParallelEnvs):
+    """The NNQL learner: ``init(key)``, ``run(state, n)`` (n update steps), ``refresh_maps``, ``policy``."""
 
     name = "nnql"
 
     def __init__(self, config: NNQLConfig, env_overrides: dict | None = None):
         self.config = config.validate()
-        overrides = dict(reward=config.reward, progress_weight=config.progress_weight, **(env_overrides or {}))
-        self.env, self.env_params = jaxnav.make(config.env, backend=config.backend, **overrides)
-        if not config.safe_rule:
-            self.env_params = self.env_params.replace(safe_rule=False)
+        self._make_env(config, env_overrides)
         self.net = QNetwork(config.hidden, config.activation)
         # Linear decay from lr to lr_end over the run (per SGD step): the greedy policy of a
         # constant-rate run keeps flipping between checkpoints; a decaying rate lets it settle.
         lr = optax.linear_schedule(config.lr, config.lr_end, config.num_updates * config.updates_per_step)
         self.tx = optax.adam(lr) if config.optimizer == "adam" else optax.sgd(lr)
 
-    # -- pieces -----------------------------------------------------------------------------
     def q_values(self, params, obs):
         return self.net.apply(params, obs)
-
-    def act(self, params, obs, env_state, key=None, explore=None):
-        """Alg. 5.4 line 10 (``key`` given: explore) or Alg. 5.5 line 11 (greedy), then the safe rule."""
-        q = self.q_values(params, obs)
-        if key is None:
-            a = exploration.greedy(q)
-        elif self.config.exploration == "boltzmann":
-            a = exploration.boltzmann(key, q, explore)
-        else:
-            a = exploration.epsilon_greedy(key, q, explore)
-        return jax.vmap(self.env.apply_safe_rule, in_axes=(0, 0, None))(env_state, a, self.env_params)
-
-    def exploration_value(self, episodes):
-        c = self.config
-        rounds = episodes.astype(jnp.float32) / c.n_envs
-        if c.exploration == "boltzmann":
-            return exploration.decayed(c.temperature, c.temperature_decay, c.temperature_min, rounds)
-        return exploration.decayed(c.epsilon, c.epsilon_decay, c.epsilon_min, rounds)
-
-    def reset_envs(self, key):
-        keys = jax.random.split(key, self.config.n_envs)
-        return jax.vmap(self.env.reset, in_axes=(0, None))(keys, self.env_params)
 
     def init(self, key: jax.Array) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
@@ -228,12 +165,6 @@ class NNQL:
         return RunnerState(params=params, target_params=params, opt_state=self.tx.init(params), env_state=env_state,
                            obs=obs, buffer=replay.init(cap, jaxnav.OBS_SIZE), key=k_run, t=jnp.int32(0),
                            episodes=jnp.int32(0), ep_return=jnp.zeros((self.config.n_envs,), jnp.float32))
-
-    def refresh_maps(self, rs: RunnerState) -> RunnerState:
-        """New maps for every robot (episodes in flight are cut; no transition spans the cut)."""
-        key, k_env = jax.random.split(rs.key)
-        obs, env_state = self.reset_envs(k_env)
-        return rs.replace(env_state=env_state, obs=obs, key=key, ep_return=jnp.zeros_like(rs.ep_return))
 
     def _targets(self, params, target_params, reward, done, next_obs, q_sa):
         c = self.config
@@ -259,11 +190,9 @@ class NNQL:
         c = self.config
         key, k_act, k_env, k_sgd = jax.random.split(rs.key, 4)
         explore = self.exploration_value(rs.episodes)
-        safe = jax.vmap(self.env.is_safe, in_axes=(0, None))(rs.env_state, self.env_params)
+        safe = self.is_safe(rs.env_state)
         action = self.act(rs.params, rs.obs, rs.env_state, k_act, explore)
-        keys = jax.random.split(k_env, c.n_envs)
-        obs, env_state, reward, term, trunc, info = jax.vmap(self.env.step, in_axes=(0, 0, 0, None))(
-            keys, rs.env_state, action, self.env_params)
+        obs, env_state, reward, term, trunc, info = self.step_envs(k_env, rs.env_state, action)
         next_obs = info["final_observation"]
         q = self.q_values(rs.params, rs.obs)
         q_sa = jnp.take_along_axis(q, action[:, None], axis=-1)[:, 0]
@@ -305,26 +234,11 @@ class NNQL:
             target_params = jax.tree.map(lambda a, b: jnp.where(t % c.target_update_every == 0, a, b), params, rs.target_params)
         else:
             target_params = rs.target_params
-        done = term | trunc
-        ep_ret = rs.ep_return + reward
-        metrics = {
-            "episodes": jnp.sum(done), "successes": jnp.sum(info["success"]), "collisions": jnp.sum(info["collision"]),
-            "timeouts": jnp.sum(info["timeout"]), "return_sum": jnp.sum(jnp.where(done, ep_ret, 0.0)),
-            "reward": jnp.mean(reward), "loss": jnp.mean(losses) * ready, "explore": explore,
-            "safe_fraction": jnp.mean(safe),
-        }
+        metrics, episodes, ep_return = self.episode_metrics(rs, reward, term, trunc, info, jnp.mean(losses) * ready,
+                                                            explore, safe)
         rs = rs.replace(params=params, target_params=target_params, opt_state=opt_state, env_state=env_state, obs=obs,
-                        buffer=buf, key=key, t=t, episodes=rs.episodes + jnp.sum(done),
-                        ep_return=jnp.where(done, 0.0, ep_ret))
+                        buffer=buf, key=key, t=t, episodes=episodes, ep_return=ep_return)
         return rs, metrics
-
-    def run(self, rs: RunnerState, n: int):
-        """``n`` update steps in one ``lax.scan`` (the driver jits this per chunk)."""
-        return jax.lax.scan(self.step, rs, None, length=n)
-
-    def policy(self, params):
-        """Alg. 5.5 greedy navigation policy ``(obs [N,20], env_state [N]) -> actions [N]``."""
-        return lambda obs, env_state: self.act(params, obs, env_state)
 
 
 def make_train(config: NNQLConfig, env_overrides: dict | None = None):
@@ -333,41 +247,4 @@ def make_train(config: NNQLConfig, env_overrides: dict | None = None):
     Map refreshes (``maps_refresh_every``) split the scan into chunks, exactly as ``train.py``
     runs it, so a driver run and ``train(key)`` agree.
     """
-    algo = NNQL(config, env_overrides)
-
-    def train(key):
-        rs = algo.init(key)
-        return run_chunks(algo, rs, config.num_updates)
-
-    return train
-
-
-def chunk_plan(config: NNQLConfig, start: int, n: int, chunk: int) -> list[tuple[int, bool]]:
-    """Chunks ``(length, refresh_before)`` covering update steps [start, start + n).
-
-    Chunks end at every map refresh and every ``chunk`` steps, so the sequence of operations is
-    the same however a run is cut into pieces (interrupt + resume = uninterrupted).
-    """
-    plan, t, end = [], start, start + n
-    r = config.maps_refresh_every
-    while t < end:
-        nxt = min(end, (t // chunk + 1) * chunk)
-        if r:
-            nxt = min(nxt, (t // r + 1) * r)
-        plan.append((nxt - t, bool(r) and t > 0 and t % r == 0))
-        t = nxt
-    return plan
-
-
-def run_chunks(algo: NNQL, rs: RunnerState, n: int, chunk: int | None = None):
-    """``n`` update steps from ``rs`` (traceable: the chunk plan is static)."""
-    chunk = chunk or max(n, 1)
-    start = 0  # traced callers start at 0; the driver passes explicit plans
-    outs = []
-    for length, refresh in chunk_plan(algo.config, start, n, chunk):
-        if refresh:
-            rs = algo.refresh_maps(rs)
-        rs, m = algo.run(rs, length)
-        outs.append(m)
-    metrics = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
-    return rs, metrics
+    return train_fn(NNQL(config, env_overrides))

@@ -26,13 +26,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.algos.nnql import NNQL, NNQLConfig, chunk_plan
+from jaxnav.algos import linear_sarsa, tabular
+from jaxnav.algos.common import chunk_plan
+from jaxnav.algos.nnql import NNQL, NNQLConfig
 from jaxnav.run import checkpoint, files, sharding
 
 from jaxnav.algos.nnql import train_py_defaults as nnql_defaults
 
 # name -> (learner class, config class, the config ``python train.py --algo NAME`` starts from)
-ALGOS = {"nnql": (NNQL, NNQLConfig, nnql_defaults)}
+ALGOS = {
+    "nnql": (NNQL, NNQLConfig, nnql_defaults),
+    "qlearning": (tabular.QLearning, tabular.TabularConfig, tabular.qlearning_defaults),
+    "sarsa": (tabular.Sarsa, tabular.TabularConfig, tabular.sarsa_defaults),
+    "linear_sarsa": (linear_sarsa.LinearSarsa, linear_sarsa.LinearSarsaConfig, linear_sarsa.train_py_defaults),
+}
 
 
 class Interrupted(KeyboardInterrupt):

@@ -1,0 +1,207 @@
+"""What every model-free learner shares: N robots on N maps acting in lock-step (SPEC §2).
+
+``LearnerConfig`` holds the fields the trainer's learner protocol reads (``jaxnav/run/trainer.py``)
+and the ones every learner here has (discount, exploration schedule, safe-state rule, reward).
+``ParallelEnvs`` is the mixin that builds the env from such a config and does the parts of an
+update step that do not depend on how Q is represented: the exploring or greedy action with the
+safe-state rule (thesis §5.3.6), one ``env.step`` of every robot, episode bookkeeping and the
+per-step metrics every learner reports. A learner adds ``q_values(params, obs)`` and its
+``init``/``step``; ``run`` scans ``step``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+
+import jaxnav
+from jaxnav import exploration
+
+METRIC_KEYS = ("episodes", "successes", "collisions", "timeouts", "return_sum", "reward", "loss", "explore",
+               "safe_fraction")
+
+
+def need(config, ok: bool, field: str, allowed: str) -> None:
+    """Raise ``ValueError("--field=value: allowed values are ...")`` unless ``ok``."""
+    if not ok:
+        raise ValueError(f"--{field.replace('_', '-')}={getattr(config, field)!r}: allowed values are {allowed}")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Fields shared by the model-free learners (defaults: thesis Table 5.3 where it gives one)."""
+
+    env: str = "thesis-250"
+    """env profile (jaxnav.make name or scene:PATH)"""
+    backend: str = "raycast"
+    """world backend: 'raycast' (exact 2-D, default) or 'mjx' (MuJoCo MJX physics)"""
+    n_envs: int = 1024
+    """robots (and maps) trained in parallel"""
+    num_updates: int = 2000
+    """update steps; each is one env step of every robot plus the learner's update"""
+    gamma: float = 0.99
+    """discount δ (Table 5.3)"""
+    exploration: Literal["boltzmann", "epsilon"] = "boltzmann"
+    """action selection while training (eq. 5.15 or ε-greedy)"""
+    temperature: float = 0.05
+    """initial Boltzmann temperature T"""
+    temperature_decay: float = 0.85
+    """T multiplier per round (completed episodes / n_envs)"""
+    temperature_min: float = 0.02
+    """floor of T"""
+    epsilon: float = 1.0
+    """initial ε (Table 5.3)"""
+    epsilon_decay: float = 0.995
+    """ε multiplier per round (Table 5.3)"""
+    epsilon_min: float = 0.01
+    """floor of ε (Table 5.3)"""
+    safe_rule: bool = True
+    """thesis §5.3.6: the goal-seeking rule drives in SS and those steps are not trained on"""
+    maps_refresh_every: int = 0
+    """update steps between redraws of all training maps (0 = keep the first maps)"""
+    reward: Literal["thesis", "sparse"] = "thesis"
+    """Table 5.1 ('thesis') or +1 goal / -1 collision ('sparse')"""
+    progress_weight: float = 0.0
+    """reward per step length of progress toward the goal, added to either reward"""
+
+    def validate_common(self) -> None:
+        need(self, self.exploration in ("boltzmann", "epsilon"), "exploration", "'boltzmann', 'epsilon'")
+        need(self, self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
+        need(self, self.progress_weight >= 0, "progress_weight", ">= 0")
+        need(self, self.backend in jaxnav.BACKENDS, "backend", ", ".join(map(repr, jaxnav.BACKENDS)))
+        need(self, self.n_envs >= 1, "n_envs", "integers >= 1")
+        need(self, self.num_updates >= 1, "num_updates", "integers >= 1")
+        need(self, 0.0 <= self.gamma < 1.0, "gamma", "[0, 1)")
+        need(self, self.maps_refresh_every >= 0, "maps_refresh_every", "integers >= 0")
+        for name in ("temperature", "temperature_min", "epsilon_min"):
+            need(self, getattr(self, name) >= 0, name, ">= 0")
+        need(self, 0.0 <= self.epsilon <= 1.0, "epsilon", "[0, 1]")
+        for name in ("temperature_decay", "epsilon_decay"):
+            need(self, 0.0 < getattr(self, name) <= 1.0, name, "(0, 1]")
+
+    def validate(self):
+        self.validate_common()
+        return self
+
+
+class ParallelEnvs:
+    """Mixin for a learner with ``self.config`` (a ``LearnerConfig``) and ``q_values(params, obs)``.
+
+    The runner state it works on has fields ``env_state`` [N], ``obs`` [N, 20], ``key``,
+    ``episodes`` (completed, all robots) and ``ep_return`` [N].
+    """
+
+    def _make_env(self, config: LearnerConfig, env_overrides: dict | None) -> None:
+        overrides = dict(reward=config.reward, progress_weight=config.progress_weight, **(env_overrides or {}))
+        self.env, self.env_params = jaxnav.make(config.env, backend=config.backend, **overrides)
+        if not config.safe_rule:
+            self.env_params = self.env_params.replace(safe_rule=False)
+
+    # -- acting -----------------------------------------------------------------------------
+    def exploration_value(self, episodes):
+        """T or ε after ``episodes`` completed episodes: decays per round (``exploration.decayed``)."""
+        c = self.config
+        rounds = episodes.astype(jnp.float32) / c.n_envs
+        if c.exploration == "boltzmann":
+            return exploration.decayed(c.temperature, c.temperature_decay, c.temperature_min, rounds)
+        return exploration.decayed(c.epsilon, c.epsilon_decay, c.epsilon_min, rounds)
+
+    def choose(self, q, key=None, explore=None):
+        """Greedy (``key`` None, eq. 5.16) or exploring (eq. 5.15 / ε-greedy) actions from Q [N, A]."""
+        if key is None:
+            return exploration.greedy(q)
+        if self.config.exploration == "boltzmann":
+            return exploration.boltzmann(key, q, explore)
+        return exploration.epsilon_greedy(key, q, explore)
+
+    def safe_rule(self, env_state, action):
+        """The executed actions: the goal-seeking rule in SS, ``action`` elsewhere (thesis §5.3.6)."""
+        return jax.vmap(self.env.apply_safe_rule, in_axes=(0, 0, None))(env_state, action, self.env_params)
+
+    def is_safe(self, env_state):
+        return jax.vmap(self.env.is_safe, in_axes=(0, None))(env_state, self.env_params)
+
+    def act(self, params, obs, env_state, key=None, explore=None):
+        """Alg. 5.4 line 10 / Alg. 5.1 line 5 (``key`` given: explore) or Alg. 5.5 line 11 (greedy),
+        then the safe-state rule."""
+        return self.safe_rule(env_state, self.choose(self.q_values(params, obs), key, explore))
+
+    def policy(self, params):
+        """Greedy navigation policy ``(obs [N,20], env_state [N]) -> actions [N]`` (Alg. 5.5)."""
+        return lambda obs, env_state: self.act(params, obs, env_state)
+
+    # -- the envs ---------------------------------------------------------------------------
+    def reset_envs(self, key):
+        keys = jax.random.split(key, self.config.n_envs)
+        return jax.vmap(self.env.reset, in_axes=(0, None))(keys, self.env_params)
+
+    def refresh_maps(self, rs):
+        """New maps for every robot (episodes in flight are cut; no transition spans the cut)."""
+        key, k_env = jax.random.split(rs.key)
+        obs, env_state = self.reset_envs(k_env)
+        return rs.replace(env_state=env_state, obs=obs, key=key, ep_return=jnp.zeros_like(rs.ep_return))
+
+    def step_envs(self, key, env_state, action):
+        """One ``env.step`` of every robot: (obs, env_state, reward, terminated, truncated, info)."""
+        keys = jax.random.split(key, action.shape[0])
+        return jax.vmap(self.env.step, in_axes=(0, 0, 0, None))(keys, env_state, action, self.env_params)
+
+    @staticmethod
+    def episode_metrics(rs, reward, term, trunc, info, loss, explore, safe):
+        """Per-step metrics (``METRIC_KEYS``) and the updated (episodes, ep_return) bookkeeping."""
+        done = term | trunc
+        ep_ret = rs.ep_return + reward
+        metrics = {
+            "episodes": jnp.sum(done), "successes": jnp.sum(info["success"]), "collisions": jnp.sum(info["collision"]),
+            "timeouts": jnp.sum(info["timeout"]), "return_sum": jnp.sum(jnp.where(done, ep_ret, 0.0)),
+            "reward": jnp.mean(reward), "loss": loss, "explore": explore, "safe_fraction": jnp.mean(safe),
+        }
+        return metrics, rs.episodes + jnp.sum(done), jnp.where(done, 0.0, ep_ret)
+
+    def run(self, rs, n: int):
+        """``n`` update steps in one ``lax.scan`` (the driver jits this per chunk)."""
+        return jax.lax.scan(self.step, rs, None, length=n)
+
+
+def chunk_plan(config: LearnerConfig, start: int, n: int, chunk: int) -> list[tuple[int, bool]]:
+    """Chunks ``(length, refresh_before)`` covering update steps [start, start + n).
+
+    Chunks end at every map refresh and every ``chunk`` steps, so the sequence of operations is
+    the same however a run is cut into pieces (interrupt + resume = uninterrupted).
+    """
+    plan, t, end = [], start, start + n
+    r = config.maps_refresh_every
+    while t < end:
+        nxt = min(end, (t // chunk + 1) * chunk)
+        if r:
+            nxt = min(nxt, (t // r + 1) * r)
+        plan.append((nxt - t, bool(r) and t > 0 and t % r == 0))
+        t = nxt
+    return plan
+
+
+def run_chunks(algo, rs, n: int, chunk: int | None = None):
+    """``n`` update steps from ``rs`` (traceable: the chunk plan is static)."""
+    chunk = chunk or max(n, 1)
+    start = 0  # traced callers start at 0; the driver passes explicit plans
+    outs = []
+    for length, refresh in chunk_plan(algo.config, start, n, chunk):
+        if refresh:
+            rs = algo.refresh_maps(rs)
+        rs, m = algo.run(rs, length)
+        outs.append(m)
+    metrics = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+    return rs, metrics
+
+
+
+def train_fn(algo):
+    """PureJaxRL-style ``train(key) -> (runner state, metrics per update step)`` of a learner, map
+    refreshes included, exactly as ``train.py`` runs it (``jax.jit(jax.vmap(train))`` over keys)."""
+
+    def train(key):
+        return run_chunks(algo, algo.init(key), algo.config.num_updates)
+
+    return train
