@@ -1,0 +1,415 @@
+"""Particle-swarm path planning (thesis §6.2, eq. 6.1/6.2) and a path follower for the env.
+
+The planner
+-----------
+A particle is a path: ``K`` interior waypoints between the map's start and goal, flattened to
+a position vector ``y`` of dimension ``D = 2K`` (x, y in metres). Velocities and positions
+follow the thesis's eq. 6.1/6.2 with an inertia weight ``w`` (Shi & Eberhart), so per
+dimension ``d``::
+
+    v_i^d <- w v_i^d + c1 r1^d (pbest_i^d - y_i^d) + c2 r2^d (gbest^d - y_i^d)     (6.1)
+    y_i^d <- y_i^d + v_i^d                                                        (6.2)
+
+with ``r1, r2 ~ U[0, 1]`` drawn per particle and dimension, ``w`` falling linearly from
+``w_start`` to ``w_end`` over the iterations (``w_end = w_start`` keeps it constant), each
+velocity component clamped to ``±v_max`` (``v_clamp`` × the larger map side), and positions
+clipped to the map shrunk by the planning radius (so waypoints never leave the map; the map is
+convex, so no segment between two such points leaves it either). ``pbest`` / ``gbest`` are the
+personal and global best positions by fitness (gbest topology). Everything is one
+``lax.scan`` over the iterations; ``jax.vmap`` runs one swarm per map.
+
+Fitness of a path with points ``p_0 = start, p_1..p_K, p_{K+1} = goal`` (minimised)::
+
+    f = w_length · L + w_energy · r · Σ|Δθ_j| + w_time · T + w_collision · C
+
+- ``L``: path length (m); ``Δθ_j``: the turn at interior point j (angle between consecutive
+  segments), so ``L + r · Σ|Δθ|`` is exactly the env's energy metric (distance + robot radius ×
+  |turning|, docs/DESIGN.md) and ``w_energy`` prices its turning part (an energy-constrained
+  PSO);
+- ``T``: time in env steps: ``L / step_length`` plus the extra steps sharp turns cost, since
+  one action turns at most 60° (``Σ max(0, |Δθ_j| / 60° − 1)``) (a time-constrained PSO);
+- ``C``: collisions, ``Σ_{segments, boxes} hit · (1 + inside length)``: ``hit`` is the exact
+  test below, and the length of the segment inside the box grown by the planning radius (a
+  square) grades how deep a colliding path runs through it, so the swarm is pulled out of
+  obstacles instead of seeing a flat penalty.
+
+Exact collision check. The map's box list covers exactly its occupied cells (every box edge
+on a cell edge, ``types.Map``), so testing a segment against every box is testing it against
+every cell it passes through, with no sampling. The robot is a disc of radius ``r`` swept along
+the segment, plus a planning margin ``margin`` for the follower's tracking error: a segment
+collides with a box iff its distance to the box is ≤ ``ρ = r + margin``, i.e. iff it meets
+the box's Minkowski sum with a disc of radius ρ (a rounded box). That is tested exactly as: the
+segment meets the box grown by ρ in x only, or the box grown by ρ in y only (slab clips, the
+cross-shaped core of the rounded box), or passes within ρ of one of the 4 corners
+(``segment_box_hits``). Outside the grid is wall; waypoints are clipped to ``[ρ, size − ρ]``
+and the start/goal are the map's own (the env guarantees their clearance), so the border is
+never crossed. Dynamic discs are *not* in the map the planner sees; the env still simulates
+them (rays, clearance, collisions) while the robot follows the plan (``follower_policy``), so
+a plan that leads into a moving disc ends in a counted collision (SPEC §2, issue 5).
+
+Initialisation: particle 0 is the straight line (waypoints evenly spaced on it);
+``init_random`` of the swarm have uniformly random waypoints in the map, sorted by their
+projection on the start→goal line (monotone paths); the rest are arcs ``line + A sin(π t) n``
+bent to a random side by a random amplitude ``|A| ≤ init_arc`` × the start–goal distance, plus
+Gaussian noise ``init_noise`` × that distance / (K + 1). Initial velocities are zero.
+
+The follower
+------------
+``follower_policy(waypoints, params)`` returns an env policy ``(obs [N, 20], env_state [N]) ->
+actions [N]`` that steers along each robot's plan with the 8 discrete actions. It is stateless
+(pure pursuit on the pose): the robot's nearest point on its path (projection on every
+segment, arc length ``s*``) is found from the pose each step, the "carrot" is the path point at
+arc length ``s* + lookahead`` (the goal once that passes the end), and the action is the forward
+action whose turn points the heading nearest the carrot (``world.goal_seeking_action``). On the
+round trip's return leg (``env_state.leg == 1``) the reversed path is followed. Because the
+nearest point is searched over the whole path, a path that passes close to itself may let the
+robot skip ahead; PSO paths minimise length and rarely do. Safety (``FollowerConfig.safety``):
+``"none"`` (default) follows the plan blindly, so a disc the plan did not know about is hit
+when it crosses the path; ``"swerve"`` replaces an action whose next ``safety_steps`` steps
+(straight on) would pass closer than ``safety_distance`` to a point the rays sense
+(``thermal.step_clearance``) by the clear forward action whose turn is nearest the planned
+one (B if none is clear): a reflex, off by default so that the comparison measures the plan.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Callable, Literal
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav import world
+from jaxnav.algos import thermal
+from jaxnav.sensors import map_size
+from jaxnav.types import NUM_RAYS, EnvParams, Map
+
+MAX_TURN = math.radians(60.0)  # the largest turn one action makes (thesis eq. 5.12)
+
+
+@dataclass(frozen=True)
+class PSOConfig:
+    """PSO planner settings (defaults tuned on thesis-250 held-out maps, docs/DESIGN.md)."""
+
+    n_particles: int = 64
+    """swarm size"""
+    n_iters: int = 100
+    """PSO iterations (one ``lax.scan`` step each)"""
+    n_waypoints: int = 6
+    """K: interior waypoints of a path (a particle has 2K coordinates)"""
+    c1: float = 1.5
+    """cognitive acceleration coefficient of eq. 6.1 (pull to the personal best)"""
+    c2: float = 1.5
+    """social acceleration coefficient of eq. 6.1 (pull to the global best)"""
+    w_start: float = 0.9
+    """inertia weight at the first iteration"""
+    w_end: float = 0.4
+    """inertia weight at the last iteration (linear decrease; = w_start for a constant weight)"""
+    v_clamp: float = 0.1
+    """velocity clamp per coordinate, as a fraction of the larger map side"""
+    margin: float = 0.5
+    """planning clearance beyond the robot radius (m): a segment closer than r + margin to an occupied cell collides"""
+    w_length: float = 1.0
+    """fitness weight of the path length (per metre)"""
+    w_collision: float = 100.0
+    """fitness weight of the collision term (per colliding segment-box pair, plus per metre inside)"""
+    w_energy: float = 1.0
+    """fitness weight of the turning energy r · Σ|Δθ| (metres of wheel travel; 1 = the env's energy metric)"""
+    w_time: float = 0.1
+    """fitness weight of the time term (env steps: L / step_length + extra steps of turns over 60°)"""
+    init_random: float = 0.25
+    """fraction of the swarm initialised with uniformly random (sorted) waypoints"""
+    init_arc: float = 0.5
+    """largest arc amplitude of the other initial paths, as a fraction of the start-goal distance"""
+    init_noise: float = 0.05
+    """std of the noise on the initial arc paths, as a fraction of the start-goal distance / (K + 1)"""
+
+    def validate(self) -> "PSOConfig":
+        def need(ok, field, allowed):
+            if not ok:
+                raise ValueError(f"PSOConfig.{field}={getattr(self, field)!r}: allowed values are {allowed}")
+        need(isinstance(self.n_particles, int) and self.n_particles >= 2, "n_particles", "integers >= 2")
+        need(isinstance(self.n_iters, int) and self.n_iters >= 1, "n_iters", "integers >= 1")
+        need(isinstance(self.n_waypoints, int) and self.n_waypoints >= 1, "n_waypoints", "integers >= 1")
+        need(self.c1 >= 0, "c1", ">= 0")
+        need(self.c2 >= 0, "c2", ">= 0")
+        need(0 <= self.w_start <= 1.2, "w_start", "[0, 1.2]")
+        need(0 <= self.w_end <= 1.2, "w_end", "[0, 1.2]")
+        need(0 < self.v_clamp <= 1, "v_clamp", "(0, 1]")
+        need(self.margin >= 0, "margin", ">= 0")
+        need(self.w_length >= 0, "w_length", ">= 0")
+        need(self.w_collision > 0, "w_collision", "> 0")
+        need(self.w_energy >= 0, "w_energy", ">= 0")
+        need(self.w_time >= 0, "w_time", ">= 0")
+        need(0 <= self.init_random <= 1, "init_random", "[0, 1]")
+        need(self.init_arc >= 0, "init_arc", ">= 0")
+        need(self.init_noise >= 0, "init_noise", ">= 0")
+        return self
+
+
+@dataclass(frozen=True)
+class FollowerConfig:
+    """How the robot follows a planned path in the env (see the module docstring)."""
+
+    lookahead: float = 1.5
+    """carrot distance along the path beyond the nearest path point (m)"""
+    safety: Literal["none", "swerve"] = "none"
+    """'none': follow the plan blindly; 'swerve': avoid a heading whose ray reads < safety_distance"""
+    safety_distance: float = 0.3
+    """(swerve) clearance (m, rim) a step must keep from every sensed point, else it is replaced"""
+    safety_steps: float = 2.0
+    """(swerve) look-ahead of that check, in step lengths (the swept segment continues straight)"""
+
+    def validate(self) -> "FollowerConfig":
+        def need(ok, field, allowed):
+            if not ok:
+                raise ValueError(f"FollowerConfig.{field}={getattr(self, field)!r}: allowed values are {allowed}")
+        need(self.lookahead > 0, "lookahead", "> 0")
+        need(self.safety in ("none", "swerve"), "safety", "'none', 'swerve'")
+        need(self.safety_distance >= 0, "safety_distance", ">= 0")
+        need(self.safety_steps > 0, "safety_steps", "> 0")
+        return self
+
+
+# --------------------------------------------------------------------------------------------
+# Exact segment collision tests
+# --------------------------------------------------------------------------------------------
+def _slab(a: jax.Array, d: jax.Array, lo_x, lo_y, hi_x, hi_y) -> tuple[jax.Array, jax.Array]:
+    """Entry/exit parameters t ∈ ℝ of the line a + t d (d not normalised) through boxes [K] (slab method)."""
+    small = jnp.abs(d) <= 1e-12
+    inv = jnp.where(small, 1e30, 1.0 / jnp.where(small, 1.0, d))  # an axis-parallel segment stays exact
+    ax, bx = (lo_x - a[0]) * inv[0], (hi_x - a[0]) * inv[0]
+    ay, by = (lo_y - a[1]) * inv[1], (hi_y - a[1]) * inv[1]
+    # A coordinate with d = 0 gives ±huge values on both ends when inside the slab, the same sign outside.
+    t_in = jnp.maximum(jnp.minimum(ax, bx), jnp.minimum(ay, by))
+    t_out = jnp.minimum(jnp.maximum(ax, bx), jnp.maximum(ay, by))
+    return t_in, t_out
+
+
+def point_segment_distance(p: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    """Distance from points ``p`` [..., 2] to the segment a→b ([2] each)."""
+    ab = b - a
+    t = jnp.clip(jnp.sum((p - a) * ab, axis=-1) / jnp.maximum(jnp.sum(ab * ab), 1e-12), 0.0, 1.0)
+    q = a + t[..., None] * ab
+    return jnp.linalg.norm(p - q, axis=-1)
+
+
+def segment_box_hits(a: jax.Array, b: jax.Array, boxes: jax.Array, valid: jax.Array, radius) -> tuple[jax.Array, jax.Array]:
+    """Exact disc-swept segment vs boxes: which boxes [4, K] lie within ``radius`` of segment a→b.
+
+    A segment is within ρ of a box iff it meets the box's Minkowski sum with a disc of radius
+    ρ: the box grown by ρ in x only, or grown by ρ in y only, or a disc of radius ρ around one
+    of its 4 corners. The box edges are cell edges, so this is the exact test against every
+    occupied cell the swept disc touches.
+    Returns (hit [K] bool, length of the segment inside the box grown by ρ on all sides [K], m).
+    """
+    d = b - a
+    x0, y0, x1, y1 = boxes[0], boxes[1], boxes[2], boxes[3]
+    tx_in, tx_out = _slab(a, d, x0 - radius, y0, x1 + radius, y1)
+    ty_in, ty_out = _slab(a, d, x0, y0 - radius, x1, y1 + radius)
+    meets = lambda t_in, t_out: (jnp.maximum(t_in, 0.0) <= jnp.minimum(t_out, 1.0))
+    corners = jnp.stack([jnp.stack([x0, y0], -1), jnp.stack([x1, y0], -1),
+                         jnp.stack([x0, y1], -1), jnp.stack([x1, y1], -1)])  # [4, K, 2]
+    near_corner = jnp.any(point_segment_distance(corners, a, b) <= radius, axis=0)
+    hit = (meets(tx_in, tx_out) | meets(ty_in, ty_out) | near_corner) & valid
+    tg_in, tg_out = _slab(a, d, x0 - radius, y0 - radius, x1 + radius, y1 + radius)
+    inside = jnp.maximum(jnp.minimum(tg_out, 1.0) - jnp.maximum(tg_in, 0.0), 0.0) * jnp.linalg.norm(d)
+    return hit, jnp.where(hit, inside, 0.0)
+
+
+def path_collisions(points: jax.Array, m: Map, radius) -> tuple[jax.Array, jax.Array]:
+    """Per segment of the polyline ``points`` [n, 2]: (colliding boxes [n-1] int, inside length [n-1] m)."""
+    hit, inside = jax.vmap(lambda a, b: segment_box_hits(a, b, m.boxes, m.box_valid, radius))(points[:-1], points[1:])
+    return jnp.sum(hit, axis=-1), jnp.sum(inside, axis=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# Fitness
+# --------------------------------------------------------------------------------------------
+def path_terms(points: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig) -> dict:
+    """The fitness terms of one path ``points`` [K+2, 2] (start, waypoints, goal)."""
+    seg = points[1:] - points[:-1]
+    seg_len = jnp.linalg.norm(seg, axis=-1)
+    length = jnp.sum(seg_len)
+    u, w = seg[:-1], seg[1:]
+    cross = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+    dot = jnp.sum(u * w, axis=-1)
+    turns = jnp.abs(jnp.arctan2(cross, dot))  # 0 where a segment has zero length
+    n_hits, inside = path_collisions(points, m, params.robot_radius + cfg.margin)
+    return {
+        "length": length,
+        "turning": jnp.sum(turns),
+        "time": length / params.step_length + jnp.sum(jnp.maximum(turns / MAX_TURN - 1.0, 0.0)),
+        "hits": jnp.sum(n_hits),
+        "collision": jnp.sum(n_hits + inside),
+    }
+
+
+def fitness(points: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig) -> tuple[jax.Array, jax.Array]:
+    """(fitness, number of colliding segment-box pairs) of a path [K+2, 2]; see the module docstring."""
+    t = path_terms(points, m, params, cfg)
+    f = (cfg.w_length * t["length"] + cfg.w_energy * params.robot_radius * t["turning"]
+         + cfg.w_time * t["time"] + cfg.w_collision * t["collision"])
+    return f, t["hits"]
+
+
+def _with_ends(y: jax.Array, m: Map) -> jax.Array:
+    """Particle [2K] -> path [K+2, 2]."""
+    return jnp.concatenate([m.start[None].astype(jnp.float32), y.reshape(-1, 2), m.goal[None].astype(jnp.float32)])
+
+
+# --------------------------------------------------------------------------------------------
+# The swarm
+# --------------------------------------------------------------------------------------------
+def init_swarm(key: jax.Array, m: Map, lo: jax.Array, hi: jax.Array, cfg: PSOConfig) -> jax.Array:
+    """Initial positions [P, 2K]: the straight line, random sorted paths, noisy arcs (module docstring)."""
+    p, k = cfg.n_particles, cfg.n_waypoints
+    k_rand, k_amp, k_noise = jax.random.split(key, 3)
+    s, g = m.start.astype(jnp.float32), m.goal.astype(jnp.float32)
+    dg = g - s
+    dist = jnp.linalg.norm(dg)
+    along = dg / jnp.maximum(dist, 1e-9)
+    normal = jnp.array([-along[1], along[0]])
+    t = jnp.arange(1, k + 1, dtype=jnp.float32) / (k + 1)  # [K]
+    line = s + t[:, None] * dg  # [K, 2]
+    amp = jax.random.uniform(k_amp, (p, 1, 1), minval=-cfg.init_arc, maxval=cfg.init_arc) * dist
+    noise = jax.random.normal(k_noise, (p, k, 2)) * cfg.init_noise * dist / (k + 1)
+    arcs = line[None] + amp * jnp.sin(jnp.pi * t)[None, :, None] * normal + noise  # [P, K, 2]
+    rand = jax.random.uniform(k_rand, (p, k, 2), minval=lo, maxval=hi)
+    order = jnp.argsort((rand - s) @ along, axis=-1)  # monotone along start -> goal
+    rand = jnp.take_along_axis(rand, order[..., None], axis=1)
+    n_rand = int(round(cfg.init_random * p))
+    idx = jnp.arange(p)
+    pos = jnp.where(((idx >= 1) & (idx < 1 + n_rand))[:, None, None], rand, arcs)
+    pos = pos.at[0].set(line)
+    return jnp.clip(pos, lo, hi).reshape(p, 2 * k)
+
+
+def _plan(key: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig):
+    """PSO on one map; returns (best path [K+2, 2], its fitness, collision free, gbest fitness per iteration)."""
+    rho = params.robot_radius + cfg.margin
+    size = map_size(m, params.resolution)
+    lo = jnp.minimum(rho, size / 2)
+    hi = jnp.maximum(size - rho, size / 2)
+    lo2, hi2 = jnp.tile(lo, cfg.n_waypoints), jnp.tile(hi, cfg.n_waypoints)
+    v_max = cfg.v_clamp * jnp.max(size)
+    k_init, k_run = jax.random.split(key)
+    x = init_swarm(k_init, m, lo, hi, cfg)
+    eval_all = jax.vmap(lambda y: fitness(_with_ends(y, m), m, params, cfg))
+    f, _ = eval_all(x)
+    best = jnp.argmin(f)
+    denom = max(cfg.n_iters - 1, 1)
+
+    def body(carry, inp):
+        x, v, pb_x, pb_f, gb_x, gb_f = carry
+        it, k = inp
+        r1, r2 = jax.random.uniform(k, (2,) + x.shape)
+        w = cfg.w_start + (cfg.w_end - cfg.w_start) * it / denom
+        v = w * v + cfg.c1 * r1 * (pb_x - x) + cfg.c2 * r2 * (gb_x[None] - x)  # eq. 6.1 (inertia weight)
+        v = jnp.clip(v, -v_max, v_max)
+        x = jnp.clip(x + v, lo2, hi2)  # eq. 6.2, kept inside the map
+        f, _ = eval_all(x)
+        better = f < pb_f
+        pb_x = jnp.where(better[:, None], x, pb_x)
+        pb_f = jnp.where(better, f, pb_f)
+        i = jnp.argmin(pb_f)
+        gb_x, gb_f = pb_x[i], pb_f[i]
+        return (x, v, pb_x, pb_f, gb_x, gb_f), gb_f
+
+    carry = (x, jnp.zeros_like(x), x, f, x[best], f[best])
+    iters = jnp.arange(cfg.n_iters, dtype=jnp.float32)
+    (_, _, _, _, gb_x, gb_f), history = jax.lax.scan(body, carry, (iters, jax.random.split(k_run, cfg.n_iters)))
+    path = _with_ends(gb_x, m)
+    _, hits = fitness(path, m, params, cfg)
+    return path, gb_f, hits == 0, history
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _plan_jit(key, m, params, cfg):
+    return _plan(key, m, params, cfg)
+
+
+def plan(key: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig = PSOConfig()):
+    """Plan a path on one map with PSO (jitted; ``jax.vmap`` it over keys and maps, or use ``plan_batch``).
+
+    Args:
+      key: PRNG key of this map's swarm.
+      m: the map (its static obstacles: the box list; dynamic discs are not seen).
+      params: env parameters (robot radius, resolution, step length).
+      cfg: ``PSOConfig`` (static).
+    Returns:
+      ``(waypoints [K+2, 2], cost, collision_free)``: the global best path including the start
+      and the goal (m), its fitness, and whether no segment comes within r + margin of an
+      occupied cell (exact test).
+    """
+    path, cost, free, _ = _plan_jit(key, m, params, cfg.validate())
+    return path, cost, free
+
+
+def plan_history(key: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig = PSOConfig()) -> jax.Array:
+    """The global best fitness after each iteration [n_iters] (non-increasing)."""
+    return _plan_jit(key, m, params, cfg.validate())[3]
+
+
+def plan_batch(keys: jax.Array, maps: Map, params: EnvParams, cfg: PSOConfig = PSOConfig()):
+    """``plan`` vmapped over keys [B] and maps [B]: (waypoints [B, K+2, 2], cost [B], collision_free [B])."""
+    cfg = cfg.validate()
+    return jax.vmap(lambda k, m: plan(k, m, params, cfg))(keys, maps)
+
+
+# --------------------------------------------------------------------------------------------
+# Following the plan in the env
+# --------------------------------------------------------------------------------------------
+def carrot(path: jax.Array, pos: jax.Array, lookahead) -> jax.Array:
+    """Pure-pursuit target on the polyline ``path`` [n, 2]: the point ``lookahead`` metres along the
+    path beyond the point of the path nearest ``pos`` (the path's end once that passes it)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    seg_len = jnp.linalg.norm(ab, axis=-1)
+    t = jnp.clip(jnp.sum((pos - a) * ab, axis=-1) / jnp.maximum(seg_len**2, 1e-12), 0.0, 1.0)
+    d = jnp.linalg.norm(a + t[:, None] * ab - pos, axis=-1)
+    j = jnp.argmin(d)
+    cum = jnp.concatenate([jnp.zeros((1,)), jnp.cumsum(seg_len)])  # arc length at each point [n]
+    s = jnp.minimum(cum[j] + t[j] * seg_len[j] + lookahead, cum[-1])
+    i = jnp.clip(jnp.searchsorted(cum, s, side="right") - 1, 0, a.shape[0] - 1)
+    u = jnp.clip((s - cum[i]) / jnp.maximum(seg_len[i], 1e-12), 0.0, 1.0)
+    return a[i] + u * ab[i]
+
+
+def follow_action(path: jax.Array, obs: jax.Array, env_state, params: EnvParams, cfg: FollowerConfig) -> jax.Array:
+    """One robot's action: steer at the carrot of its path (reversed on the return leg)."""
+    path = jnp.where(env_state.leg == 1, path[::-1], path)
+    target = carrot(path, env_state.pos, cfg.lookahead)
+    a = world.goal_seeking_action(env_state.pos, env_state.theta, target)
+    if cfg.safety == "swerve":
+        # The step of each action vs the points the rays sense (thermal.step_clearance); keep the
+        # planned turn if its step is clear, else the clear forward action with the nearest turn, else B.
+        room = thermal.step_clearance(obs[:NUM_RAYS] * params.max_range, params, cfg.safety_steps)  # [8]
+        ok = room >= cfg.safety_distance
+        planned = world.TURNS[a]
+        err = jnp.where(ok[:7], jnp.abs(world.wrap_angle(world.TURNS[:7] - planned)), jnp.inf)
+        alt = jnp.where(jnp.any(ok[:7]), jnp.argmin(err), 7)
+        a = jnp.where(ok[a], a, alt)
+    return a.astype(jnp.int32)
+
+
+def follower_policy(waypoints: jax.Array, params: EnvParams, cfg: FollowerConfig = FollowerConfig()) -> Callable:
+    """Env policy ``(obs [N, 20], env_state [N]) -> actions [N]`` following ``waypoints`` [N, K+2, 2]
+    (one plan per robot, e.g. from ``plan_batch`` on ``env_state.map``)."""
+    cfg = cfg.validate()
+    if cfg.safety == "swerve":
+        thermal.check_ray_layout(params, "pso.follower_policy(safety='swerve')")
+
+    def policy(obs, env_state):
+        return jax.vmap(lambda p, o, s: follow_action(p, o, s, params, cfg))(waypoints, obs, env_state)
+
+    return policy
+
+
+def make_policy(keys: jax.Array, env_state, params: EnvParams, cfg: PSOConfig = PSOConfig(),
+                follower: FollowerConfig = FollowerConfig()):
+    """Plan on each robot's map (``env_state.map``, batched [N]) and return ``(policy, (waypoints, cost, free))``."""
+    plans = plan_batch(keys, env_state.map, params, cfg)
+    return follower_policy(plans[0], params, follower), plans
+
