@@ -134,7 +134,7 @@ def write_report(path, r: dict) -> None:
                          f"{mean(s['spl'])} | {mean(s['path_length_successful'])} | {mean(s['optimal_length'])} | "
                          f"{mean(s['steps_successful'])} | {mean(s['energy_successful'])} |")
     lines += ["", "Rates: 95% Wilson intervals; means: 95% normal intervals. Path length, steps and energy are over "
-              "successful episodes; SPL = success × L* / max(L, L*) with L* the exact 8-connected grid shortest "
+              "successful episodes; SPL = success × L* / max(L, L*) with L* value iteration's optimal 8-connected "
               "path on the grid grown by the robot radius (doubled for the round trip).", "",
               "![paths](fig5_2_paths.png)", ""]
     Path(path).write_text("\n".join(lines))

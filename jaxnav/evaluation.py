@@ -1,10 +1,12 @@
 """Evaluation of any policy on a seeded held-out map set (SPEC §3).
 
 Per episode: success, collision, timeout, path length, SPL (success × L* / max(L, L*)), steps
-and energy (distance + robot radius × |turning|). The optimal length L* is the exact
-8-connected grid shortest path (no corner cutting) on the grid with obstacles grown by the
-robot radius, from the start cell to the goal cell (``connectivity.fast_distance``, which
-equals the Bellman–Ford ``bfs_distance`` bit for bit, ~10x faster on the CPU).
+and energy (distance + robot radius × |turning|). The optimal length L* is value iteration's
+optimal cost-to-go (``algos.dp.value_iteration``, thesis Alg. 4.2, no slip) from the start cell
+to the goal cell on the grid MDP of the map: 8-connected moves without corner cutting on the grid
+with obstacles grown by the robot radius (``dp.planning_grid``). It equals the Bellman–Ford
+``connectivity.bfs_distance`` bit for bit; ``connectivity.fast_distance`` (Gauss–Seidel raster
+sweeps, 3-5x faster on the CPU) stays as the cross-check in the tests.
 Held-out maps come from their own key stream (``heldout_keys``), apart from training's.
 """
 from __future__ import annotations
@@ -16,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.generators.connectivity import fast_distance, inflate, world_to_cell
+from jaxnav.algos import dp
 
 HELDOUT_STREAM = 0x4E41565F  # "NAV_": training keys never fold this in
 
@@ -27,15 +29,11 @@ def heldout_keys(seed: int, n: int) -> jax.Array:
 
 
 def optimal_length(m, resolution: float, robot_radius: float, target=None) -> jax.Array:
-    """L* (m) from the map's start to ``target`` (default: its goal); ``inf`` if unreachable."""
-    target = m.goal if target is None else target
-    cells = int(math.ceil(robot_radius / resolution - 1e-9))
-    free = ~inflate(m.grid != 0, cells)
-    g = world_to_cell(target, resolution)
-    s = world_to_cell(m.start, resolution)
-    free = free.at[g[0], g[1]].set(True).at[s[0], s[1]].set(True)
-    dist = fast_distance(free, g)
-    return dist[s[0], s[1]] * resolution
+    """L* (m) from the map's start to ``target`` (default: its goal) by value iteration (no slip);
+    ``inf`` if unreachable. vmap over maps (batched maps run batch-last, see ``algos.dp``)."""
+    free, t, s = dp.planning_grid(m, resolution, robot_radius, target)
+    v, _, _ = dp.value_iteration(free, t, dp.DPConfig(), resolution)
+    return v[s[0], s[1]]
 
 
 def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0):

@@ -1,0 +1,624 @@
+"""Model-based dynamic programming on the grid MDP of a map (SPEC §2 ``value_iteration``,
+``policy_iteration``; thesis §4.3, Alg. 4.1 and 4.2), and the planner policy built on it.
+
+The MDP (known transitions, the thesis's ``M = {S, A, T, r, gamma}``):
+
+- **States**: the free cells of the planning grid, i.e. the occupancy grid with every occupied
+  cell grown by the robot radius rounded up to whole cells (``connectivity.inflate``; the outside
+  of the grid is wall) — the same grid ``evaluation.optimal_length`` measures L* on. Cells are
+  (row, col) = (y index, x index).
+- **Actions**: the 8 king moves ``MOVES`` (index k = direction 45°·k counter-clockwise from +x:
+  E, NE, N, NW, W, SW, S, SE). A move is *allowed* from a cell when its target cell is free and,
+  for a diagonal, both side cells are free too (no corner cutting) — exactly the graph of
+  ``connectivity.bfs_distance`` / ``fast_distance``. Only allowed moves may be chosen.
+- **Costs** (the thesis's r, as a cost to minimise): the length of the move made,
+  ``resolution × 1`` (straight) or ``resolution × √2`` (diagonal). The goal cell is absorbing
+  with cost 0 (V = 0 there).
+- **Slip** (optional, ``DPConfig.slip = p``): the chosen move is made with probability 1 − p;
+  with probability p/2 each the robot makes the neighbouring move (direction ±45°) instead. A
+  slipped move that is not allowed (into an obstacle, across a corner) leaves the robot where it
+  is and costs the length of the chosen move (the robot spent the step). ``p = 0`` is the
+  deterministic shortest-path MDP.
+- **gamma** (``DPConfig.gamma``) discounts the cost-to-go of the next state (eq. 4.26/4.29);
+  gamma = 1 (default) makes V the expected path length in metres.
+
+Bellman backup (eq. 4.29, costs minimised instead of rewards maximised)::
+
+    V_{k+1}(s) = min_a  sum_{s'} T(s, a, s') [c(s, a, s') + gamma V_k(s')]
+
+Value iteration (Alg. 4.2) runs synchronous (Jacobi) sweeps of this backup over the whole grid
+at once — each sweep is a handful of shifted-array operations, no per-cell gathers — several
+sweeps per ``lax.while_loop`` trip (``DPConfig.sweeps_per_check``), and stops when the largest
+change of the last sweep of a trip is at most ``DPConfig.tol`` or after ``DPConfig.max_iters``
+sweeps (bounded). Alg. 4.2 starts from an arbitrary V_0; here V_0 = +inf except 0 on the goal
+(see ``_vi_core``): the sweeps then only lower V, every finite value is the cost of a real path,
+and cells that cannot reach the goal stay +inf without a separate reachability pass. (Starting
+from the obstacle-blind octile distance, a lower bound, saved only ~10% of the sweeps on the
+thesis-250 maps — corrections from obstacles near the goal still have to travel the whole path —
+and needs a flood fill first, which cost more than it saved.) With slip, the deterministic
+values are the start of a second stage of slip sweeps.
+
+With ``tol = 0`` (default) the loop stops at a sweep that changes nothing: the float32 fixpoint
+of the backup. Without slip that fixpoint is unique (costs >= 1 cell), so V equals
+``connectivity.bfs_distance × resolution`` bit for bit (``fast_distance``, whose in-row jumps
+add whole run lengths at once, can differ from it in the last bit). With slip the values converge
+geometrically in principle; on the thesis-250 maps (slip 0.1) they reach the float32 fixpoint
+too, ~270 sweeps after the deterministic stage, and ``tol > 0`` stops earlier. Sweeps with
+products (slip, gamma < 1) run as the body of a ``fori_loop``, so that every sweep is the same
+compiled kernel: XLA may contract ``a*b + c`` into an FMA in one unrolled copy and not in
+another, and sweeps that round differently never settle (observed: no convergence in 4096
+sweeps, unrolled, vs 270 in a loop body).
+
+Policy iteration (Alg. 4.1): policy evaluation by the same sweeps of eq. 4.26 for the fixed
+policy (warm-started from the previous V, as the thesis suggests, at most ``eval_iters`` sweeps
+per evaluation), then greedy improvement (eq. 4.27; the current action is kept unless another
+is strictly better, so ties cannot cycle), until the policy is stable and its evaluation
+converged, or ``max_policy_iters`` improvements. Alg. 4.1 starts from a random policy; with
+gamma = 1 a random policy loops forever (infinite cost), so π_0 is the greedy policy of
+V_0 = the obstacle-blind octile distance to the goal (0 for gamma < 1) on the cells that can
+reach the goal (a bit-packed flood fill finds them; the others get +inf and are never swept, so
+they cannot keep an evaluation from converging). Improper parts of a policy (cycles) raise their
+values every evaluation sweep until improvement leaves them. On a thesis-250 map PI needs ~180
+rounds and ~2900 sweeps against ~250 sweeps of VI (benchmarks/dp_throughput.py).
+
+Speed: the unbatched functions work on [H, W] arrays. Under ``jax.vmap``, ``value_iteration``
+lays the maps out batch-last ([H, W, B]: every shifted read is a contiguous SIMD vector of maps;
+~2x faster than batch-first on the CPU) through ``jax.custom_batching.custom_vmap``; on the CPU
+the batch goes in chunks of ``_CPU_CHUNK`` = 8 maps (one AVX vector of float32; a chunk stops
+with its slowest map; 8 beat 4, 16, 32 and 64), elsewhere all at once. A vmapped call returns
+exactly what a loop over maps returns: with slip or tol > 0 a map that converged is frozen while
+the rest of its chunk runs; without, it is at its fixpoint and further sweeps leave it as it is.
+The min is a compare + select: ``jnp.minimum``'s NaN handling made the sweep ~7x slower on
+XLA:CPU. Still, Jacobi VI needs ~250 sweeps per thesis-250 map where ``fast_distance``'s
+Gauss–Seidel raster sweeps settle in a few rounds: L* by VI costs ~2.5-5x more on the CPU.
+
+The planner (``VIPlanner``, ``planner_action``) drives the env's robot with full map knowledge
+(the oracle row of every comparison): among the 8 env actions it takes the one whose predicted
+next pose (the noise-free motion model of eq. 5.12) does not collide and has the lowest
+cost-to-go, read off V by a local continuous extension (see ``cost_to_go``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav import geometry, world
+from jaxnav.generators.connectivity import flood_fill_bits, inflate, pack_bits, world_to_cell
+
+SQRT2 = math.sqrt(2.0)
+# (d_row, d_col) = (dy, dx) of move k: direction 45°·k counter-clockwise from +x.
+MOVES = tuple((round(math.sin(k * math.pi / 4)), round(math.cos(k * math.pi / 4))) for k in range(8))
+MOVE_NAMES = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")
+MOVE_CELLS = tuple(SQRT2 if dy and dx else 1.0 for dy, dx in MOVES)  # move lengths in cells
+NUM_MOVES = 8
+_INF = float("inf")
+
+
+@dataclasses.dataclass(frozen=True)
+class DPConfig:
+    """Value / policy iteration settings (static: hashable, chooses code paths at trace time).
+
+    tol: stop when the largest change of a checked sweep is <= tol (metres); 0 = the exact
+      float32 fixpoint (reached with slip too on the thesis-250 maps; > 0 stops earlier).
+    max_iters: sweep cap of value iteration, per stage (deterministic, then slip), checked after
+      each trip of ``sweeps_per_check`` sweeps (so up to ``sweeps_per_check - 1`` more may run).
+    sweeps_per_check: Jacobi sweeps per ``while_loop`` trip; the convergence test looks at the
+      last one only.
+    slip: probability that a move turns into one of its two neighbouring moves (±45°), in [0, 1).
+    gamma: discount of the next state's cost-to-go, in (0, 1]; 1 = shortest-path cost.
+    eval_iters: policy iteration: sweep cap of one policy evaluation.
+    max_policy_iters: policy iteration: cap on evaluation + improvement rounds.
+    """
+
+    tol: float = 0.0
+    max_iters: int = 4096
+    sweeps_per_check: int = 8
+    slip: float = 0.0
+    gamma: float = 1.0
+    eval_iters: int = 256
+    max_policy_iters: int = 512
+
+    def validate(self) -> "DPConfig":
+        def need(ok, msg):
+            if not ok:
+                raise ValueError(msg)
+        need(isinstance(self.tol, (int, float)) and self.tol >= 0, f"tol={self.tol!r}: allowed values are floats >= 0")
+        for name in ("max_iters", "sweeps_per_check", "eval_iters", "max_policy_iters"):
+            v = getattr(self, name)
+            need(isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+                 f"{name}={v!r}: allowed values are integers >= 1")
+        need(isinstance(self.slip, (int, float)) and 0.0 <= self.slip < 1.0,
+             f"slip={self.slip!r}: allowed values are floats in [0, 1)")
+        need(isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0,
+             f"gamma={self.gamma!r}: allowed values are floats in (0, 1]")
+        return self
+
+
+# ---------------------------------------------------------------------------------------------
+# Shifted-array building blocks. Arrays are [H, W, *batch]; "padded" ones carry a ring of one
+# blocked / +inf cell around the grid (the outside of the map is wall).
+# ---------------------------------------------------------------------------------------------
+def _pad(a: jax.Array, fill) -> jax.Array:
+    return jnp.pad(a, [(1, 1), (1, 1)] + [(0, 0)] * (a.ndim - 2), constant_values=fill)
+
+
+def _nb(ap: jax.Array, dy: int, dx: int) -> jax.Array:
+    """a[y + dy, x + dx] for every interior (y, x) of the padded array ``ap``."""
+    h, w = ap.shape[0] - 2, ap.shape[1] - 2
+    return ap[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+
+
+def _min(a, b):
+    # compare + select: vectorizes on XLA:CPU, where jnp.minimum's NaN handling costs more.
+    return jnp.where(a < b, a, b)
+
+
+def _allowed(fp: jax.Array) -> list:
+    """Per move k, bool [H, W, *b]: move k is allowed from the cell (cell, target and, for a
+    diagonal, both side cells free)."""
+    out = []
+    for dy, dx in MOVES:
+        ok = _nb(fp, 0, 0) & _nb(fp, dy, dx)
+        if dy and dx:
+            ok = ok & _nb(fp, dy, 0) & _nb(fp, 0, dx)
+        out.append(ok)
+    return out
+
+
+def _q_cells(v: jax.Array, fp: jax.Array, slip: float, gamma: float) -> list:
+    """Q(s, a) in cells for the 8 moves: a list of [H, W, *b] arrays (+inf where a is not allowed).
+
+    ``v`` [H, W, *b] must be +inf on blocked cells.
+    """
+    vp = _pad(v, _INF)
+    allowed = _allowed(fp)
+    g = (lambda x: x) if gamma == 1.0 else (lambda x: jnp.float32(gamma) * x)
+    x = [jnp.float32(MOVE_CELLS[k]) + g(_nb(vp, dy, dx)) for k, (dy, dx) in enumerate(MOVES)]
+    if slip == 0.0:
+        return [jnp.where(allowed[k], x[k], _INF) for k in range(NUM_MOVES)]
+    stay = {c: jnp.float32(c) + g(v) for c in set(MOVE_CELLS)}
+    p_main, p_side = jnp.float32(1.0 - slip), jnp.float32(slip / 2.0)
+    q = []
+    for k in range(NUM_MOVES):
+        c = MOVE_CELLS[k]
+        side = [jnp.where(allowed[m], x[m], stay[c]) for m in ((k + 1) % 8, (k - 1) % 8)]
+        q.append(jnp.where(allowed[k], p_main * x[k] + p_side * (side[0] + side[1]), _INF))
+    return q
+
+
+def _backup_det(v: jax.Array, fp: jax.Array, gamma: float, centre=None) -> jax.Array:
+    """min_a Q(s, a) without slip, the cheap way (same float32 result as the min over
+    ``_q_cells``: rounding is monotone, so min(a, b) + c == min(a + c, b + c)). Diagonals share
+    their side-cell tests: min over dx of [free(y, x+dx)] V(y+dy, x+dx), then [free(y+dy, x)].
+    Blocked cells come out +inf; with ``centre`` (bool [H, W, *b]) only those cells are backed
+    up and the others keep ``v`` (one select either way)."""
+    vp = _pad(v, _INF)
+    g = (lambda x: x) if gamma == 1.0 else (lambda x: jnp.float32(gamma) * x)
+    best = g(_min(_min(_nb(vp, 0, 1), _nb(vp, 0, -1)), _min(_nb(vp, 1, 0), _nb(vp, -1, 0)))) + jnp.float32(1.0)
+    left, right = _nb(fp, 0, -1), _nb(fp, 0, 1)
+    for dy in (1, -1):
+        d = _min(jnp.where(left, _nb(vp, dy, -1), _INF), jnp.where(right, _nb(vp, dy, 1), _INF))
+        best = _min(best, jnp.where(_nb(fp, dy, 0), g(d) + jnp.float32(SQRT2), _INF))
+    if centre is None:
+        return jnp.where(_nb(fp, 0, 0), best, _INF)
+    return jnp.where(centre, best, v)
+
+
+def _backup(v: jax.Array, fp: jax.Array, cfg: DPConfig, centre=None) -> jax.Array:
+    """min_a Q(s, a) (cells) on every cell, or only on ``centre`` cells (the others keep ``v``)."""
+    if cfg.slip == 0.0:
+        return _backup_det(v, fp, cfg.gamma, centre)
+    q = _q_cells(v, fp, cfg.slip, cfg.gamma)
+    best = q[0]
+    for k in range(1, NUM_MOVES):
+        best = _min(best, q[k])
+    return best if centre is None else jnp.where(centre, best, v)
+
+
+# ---------------------------------------------------------------------------------------------
+# Policy iteration's set-up: reachability, V_0
+# ---------------------------------------------------------------------------------------------
+def _unpack_bits(packed: jax.Array, w: int) -> jax.Array:
+    h, nw = packed.shape
+    bits = (packed[:, :, None] >> jnp.arange(32, dtype=jnp.uint32)) & jnp.uint32(1)
+    return bits.reshape(h, nw * 32)[:, :w] == 1
+
+
+def reachable(free: jax.Array, goal_cell: jax.Array) -> jax.Array:
+    """Cells [H, W] joined to ``goal_cell`` through free cells by allowed moves. A diagonal move
+    needs both side cells free, so this is plain 4-connectivity (bit-packed flood fill, at most
+    H·W dilations)."""
+    h, w = free.shape
+    seed = jnp.zeros((h, w), bool).at[goal_cell[0], goal_cell[1]].set(True)
+    return _unpack_bits(flood_fill_bits(pack_bits(free), pack_bits(seed), max_iters=h * w), w)
+
+
+def _pi_init(free: jax.Array, goal_cell: jax.Array, gamma: float):
+    """(V_0 in cells, active mask): V_0 = octile distance to the goal (gamma = 1) or 0 on the
+    cells that can reach the goal, 0 on the goal, +inf elsewhere; active = swept cells."""
+    h, w = free.shape
+    reach = reachable(free, goal_cell)
+    goal = jnp.zeros((h, w), bool).at[goal_cell[0], goal_cell[1]].set(True) & reach
+    active = reach & ~goal
+    if gamma == 1.0:
+        dy = jnp.abs(jnp.arange(h, dtype=jnp.int32)[:, None] - goal_cell[0]).astype(jnp.float32)
+        dx = jnp.abs(jnp.arange(w, dtype=jnp.int32)[None, :] - goal_cell[1]).astype(jnp.float32)
+        lo, hi = jnp.minimum(dy, dx), jnp.maximum(dy, dx)
+        v0 = (hi - lo) + jnp.float32(SQRT2) * lo
+    else:
+        v0 = jnp.zeros((h, w), jnp.float32)
+    v0 = jnp.where(active, v0, jnp.where(goal, 0.0, _INF)).astype(jnp.float32)
+    return v0, active
+
+
+# ---------------------------------------------------------------------------------------------
+# Value iteration (Alg. 4.2)
+# ---------------------------------------------------------------------------------------------
+def _goal_mask(shape, goal_cell):
+    return jnp.zeros(shape, bool).at[goal_cell[0], goal_cell[1]].set(True)
+
+
+def _vi_loop(v0: jax.Array, fp: jax.Array, active: jax.Array, cfg: DPConfig, tol_cells: float):
+    """Jacobi sweeps of [H, W, *b] maps until each map converged or hit the cap; converged maps
+    are frozen. Returns (V, iters [*b], converged [*b])."""
+    k = cfg.sweeps_per_check
+    bshape = v0.shape[2:]
+    tol = jnp.float32(tol_cells)
+
+    def change(new, v):  # largest |change| per map; inf -> inf is none, inf -> finite an infinite one
+        return jnp.max(jnp.where(new == v, 0.0, jnp.abs(new - v)), axis=(0, 1))
+
+    if cfg.slip == 0.0 and cfg.gamma == 1.0:
+        def trip(v):  # k sweeps unrolled; only additions and min, so every copy rounds alike
+            for i in range(k):
+                new = _backup(v, fp, cfg, active)
+                if i < k - 1:
+                    v = jax.lax.optimization_barrier(new)  # keep XLA from fusing (and recomputing) sweeps
+            return new, change(new, v)
+    else:
+        def trip(v):
+            # Products: XLA may contract a*b + c into an FMA in one compiled copy of the sweep and
+            # not in another, and sweeps that round differently never settle. One loop body = one
+            # kernel for every sweep (its change is reduced every sweep, in the same kernel).
+            def one(_, c):
+                new = _backup(c[0], fp, cfg, active)
+                return new, change(new, c[0])
+            return jax.lax.fori_loop(0, k, one, (v, jnp.zeros(bshape, jnp.float32)))
+
+    def body(c):
+        v, done, conv, iters = c
+        new, delta = trip(v)
+        now = delta <= tol
+        iters = jnp.where(done, iters, iters + k)
+        conv = jnp.where(done, conv, now)
+        if bshape and (cfg.slip > 0.0 or tol_cells > 0.0):
+            # freeze maps that are done (a converged deterministic map is at its fixpoint with
+            # tol = 0: further sweeps leave it as it is, so that select is skipped)
+            v = jnp.where(done, v, new)
+        else:
+            v = new
+        done = done | now | (iters >= cfg.max_iters)
+        return v, done, conv, iters
+
+    init = (v0, jnp.zeros(bshape, bool), jnp.zeros(bshape, bool), jnp.zeros(bshape, jnp.int32))
+    v, _, conv, iters = jax.lax.while_loop(lambda c: jnp.any(~c[1]), body, init)
+    return v, iters, conv
+
+
+def _vi_core(free: jax.Array, goal: jax.Array, cfg: DPConfig, resolution: float):
+    """Value iteration of [H, W, *b] maps (``goal``: bool mask of the goal cell, free there).
+
+    Stage 1 (no slip): V_0 = +inf except 0 on the goal; the sweeps only lower V, every finite
+    value is the cost of a real path, unreachable cells stay +inf (no reachability pass needed),
+    and the float32 fixpoint is reached after about as many sweeps as the longest optimal path
+    has moves. Stage 2 (slip > 0): sweeps of the slip backup starting from stage 1's V, a lower
+    bound of the slip values with V_0 <= T V_0 (a slipped walk is still a walk of allowed moves,
+    and a bump only adds cost), so they rise monotonically to V* and +inf stays +inf.
+    """
+    fp = _pad(free, False)
+    active = free & ~goal
+    v0 = jnp.where(goal, jnp.float32(0.0), _INF)
+    tol = cfg.tol / resolution
+    det = dataclasses.replace(cfg, slip=0.0)
+    v, iters, conv = _vi_loop(v0, fp, active, det, tol if cfg.slip == 0.0 else 0.0)
+    if cfg.slip > 0.0:
+        v, it2, conv2 = _vi_loop(v, fp, active, cfg, tol)
+        iters, conv = iters + it2, conv & conv2
+    return _to_metres(v, resolution), iters, conv
+
+
+def _vi_single(free, goal_cell, cfg: DPConfig, resolution: float):
+    return _vi_core(free, _goal_mask(free.shape, goal_cell) & free, cfg, resolution)
+
+
+def _vi_batch(free, goal_cell, cfg: DPConfig, resolution: float):
+    """[B, H, W] maps laid out batch-last ([H, W, B])."""
+    goal = jax.vmap(lambda f, g: _goal_mask(f.shape, g) & f)(free, goal_cell)
+    t = lambda a: jnp.moveaxis(a, 0, -1)
+    v, iters, conv = _vi_core(t(free), t(goal), cfg, resolution)
+    return jnp.moveaxis(v, -1, 0), iters, conv
+
+
+_CPU_CHUNK = 8  # maps per batch-last chunk on CPU: one AVX vector of float32 per grid cell
+
+
+def _vi_chunked(free, goal_cell, cfg: DPConfig, resolution: float):
+    """``_vi_batch`` over chunks of ``_CPU_CHUNK`` maps in turn (``lax.map``); padding maps are
+    all blocked (they converge in one trip)."""
+    b = free.shape[0]
+    if b == 1:  # one map: the [H, W] layout vectorizes along the rows ([H, W, 1] would not vectorize)
+        return jax.tree.map(lambda x: x[None], _vi_single(free[0], goal_cell[0], cfg, resolution))
+    n = -(-b // _CPU_CHUNK)
+    if n == 1:
+        return _vi_batch(free, goal_cell, cfg, resolution)
+    pad = n * _CPU_CHUNK - b
+    free = jnp.concatenate([free, jnp.zeros((pad,) + free.shape[1:], bool)])
+    goal_cell = jnp.concatenate([goal_cell, jnp.zeros((pad, 2), goal_cell.dtype)])
+    shape = (n, _CPU_CHUNK)
+    out = jax.lax.map(lambda a: _vi_batch(a[0], a[1], cfg, resolution),
+                      (free.reshape(shape + free.shape[1:]), goal_cell.reshape(shape + (2,))))
+    return jax.tree.map(lambda x: x.reshape((n * _CPU_CHUNK,) + x.shape[2:])[:b], out)
+
+
+def _to_metres(v, resolution: float):
+    return v if resolution == 1.0 else v * jnp.float32(resolution)
+
+
+@functools.lru_cache(maxsize=None)
+def _vi_cv(cfg: DPConfig, resolution: float):
+    @jax.custom_batching.custom_vmap
+    def vi(free, goal_cell):
+        return _vi_single(free, goal_cell, cfg, resolution)
+
+    @vi.def_vmap
+    def vi_vmap(axis_size, in_batched, free, goal_cell):
+        free_b, goal_b = in_batched
+        if not free_b:
+            free = jnp.broadcast_to(free, (axis_size,) + free.shape)
+        if not goal_b:
+            goal_cell = jnp.broadcast_to(goal_cell, (axis_size,) + goal_cell.shape)
+        out = jax.lax.platform_dependent(
+            free, goal_cell, cpu=functools.partial(_vi_chunked, cfg=cfg, resolution=resolution),
+            default=functools.partial(_vi_batch, cfg=cfg, resolution=resolution))
+        return out, (True, True, True)
+
+    return vi
+
+
+def value_iteration(free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPConfig(), resolution: float = 1.0):
+    """Thesis Alg. 4.2 on the grid MDP of ``free`` (see the module docstring).
+
+    Args:
+      free: bool [H, W], True = free cell of the planning grid (obstacles already inflated).
+      goal_cell: int [2], (row, col) of the absorbing goal (must be free, else all V = +inf).
+      cfg: ``DPConfig`` (static).
+      resolution: metres per cell (static); costs are resolution × (1 or √2).
+    Returns:
+      V float32 [H, W]: optimal cost-to-go in metres (+inf on blocked and unreachable cells),
+      iters int32 []: sweeps run, converged bool []: the last checked sweep changed V by <= tol.
+    jit- and vmap-able (batched maps run batch-last, see the module docstring).
+    """
+    cfg.validate()
+    goal_cell = jnp.asarray(goal_cell, jnp.int32)
+    return _vi_cv(cfg, float(resolution))(jnp.asarray(free, bool), goal_cell)
+
+
+def bellman_backup(v: jax.Array, free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPConfig(),
+                   resolution: float = 1.0) -> jax.Array:
+    """One synchronous backup of eq. 4.29 on every cell: V' [H, W] (metres) from V [H, W].
+
+    The goal gets 0, blocked cells +inf; every other free cell min_a of its expected move cost
+    plus gamma × V of where the move lands (unreachable cells too: no reachability mask here).
+    """
+    cfg.validate()
+    free = jnp.asarray(free, bool)
+    goal_cell = jnp.asarray(goal_cell, jnp.int32)
+    vc = jnp.where(free, jnp.asarray(v, jnp.float32) / jnp.float32(resolution), _INF)
+    new = _backup(vc, _pad(free, False), cfg)
+    new = new.at[goal_cell[0], goal_cell[1]].set(jnp.where(free[goal_cell[0], goal_cell[1]], 0.0, _INF))
+    return _to_metres(new, float(resolution))
+
+
+def q_values(v: jax.Array, free: jax.Array, cfg: DPConfig = DPConfig(), resolution: float = 1.0) -> jax.Array:
+    """Q(s, a) [8, H, W] in metres for the moves ``MOVES`` (+inf where a move is not allowed)."""
+    cfg.validate()
+    free = jnp.asarray(free, bool)
+    vc = jnp.where(free, jnp.asarray(v, jnp.float32) / jnp.float32(resolution), _INF)
+    return _to_metres(jnp.stack(_q_cells(vc, _pad(free, False), cfg.slip, cfg.gamma)), float(resolution))
+
+
+def _greedy(q: jax.Array, active: jax.Array, current=None) -> jax.Array:
+    best = jnp.argmin(q, axis=0).astype(jnp.int32)
+    if current is not None:  # keep the current action unless another is strictly better
+        q_cur = jnp.take_along_axis(q, jnp.maximum(current, 0)[None], axis=0)[0]
+        q_best = jnp.min(q, axis=0)
+        best = jnp.where((current >= 0) & (q_cur <= q_best), current, best)
+    return jnp.where(active & jnp.isfinite(jnp.min(q, axis=0)), best, -1)
+
+
+def greedy_policy(v: jax.Array, free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPConfig(),
+                  resolution: float = 1.0) -> jax.Array:
+    """π(s) = argmin_a Q(s, a) (Alg. 4.2 step 7; ties: the lowest move index), int32 [H, W]
+    indices into ``MOVES``; -1 on the goal, blocked cells and cells with no finite Q."""
+    free = jnp.asarray(free, bool)
+    goal_cell = jnp.asarray(goal_cell, jnp.int32)
+    active = free.at[goal_cell[0], goal_cell[1]].set(False)
+    return _greedy(q_values(v, free, cfg, resolution), active)
+
+
+# ---------------------------------------------------------------------------------------------
+# Policy iteration (Alg. 4.1)
+# ---------------------------------------------------------------------------------------------
+def _policy_backup(v: jax.Array, fp: jax.Array, pi: jax.Array, cfg: DPConfig) -> jax.Array:
+    """Eq. 4.26: V'(s) = Q(s, π(s)) (cells), for [H, W] arrays."""
+    q = _q_cells(v, fp, cfg.slip, cfg.gamma)
+    out = q[0]
+    for k in range(1, NUM_MOVES):
+        out = jnp.where(pi == k, q[k], out)
+    return out
+
+
+def policy_iteration(free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPConfig(), resolution: float = 1.0):
+    """Thesis Alg. 4.1 on the grid MDP of ``free`` (see the module docstring).
+
+    Returns (V float32 [H, W] metres, policy int32 [H, W] (``MOVES`` index, -1 on the goal and
+    blocked/unreachable cells), rounds int32 [] (evaluation + improvement rounds), sweeps
+    int32 [] (evaluation sweeps in all), converged bool [] (policy stable and its last evaluation
+    converged)). jit- and vmap-able (plain ``jax.vmap``).
+    """
+    cfg.validate()
+    free = jnp.asarray(free, bool)
+    goal_cell = jnp.asarray(goal_cell, jnp.int32)
+    fp = _pad(free, False)
+    v0, active = _pi_init(free, goal_cell, cfg.gamma)
+    tol = jnp.float32(cfg.tol / resolution)
+    k = cfg.sweeps_per_check
+
+    def evaluate(v, pi):
+        def one(_, c):  # one loop body = one compiled sweep (see _vi_loop)
+            new = jnp.where(active, _policy_backup(c[0], fp, pi, cfg), c[0])
+            return new, jnp.max(jnp.where(active, jnp.abs(new - c[0]), 0.0))
+
+        def trip(c):
+            v, _, n = c
+            new, delta = jax.lax.fori_loop(0, k, one, (v, jnp.float32(0.0)))
+            return new, delta <= tol, n + k
+
+        return jax.lax.while_loop(lambda c: ~c[1] & (c[2] < cfg.eval_iters), trip, (v, jnp.bool_(False), jnp.int32(0)))
+
+    def body(c):
+        v, pi, _, rounds, sweeps = c
+        v, ev_conv, n = evaluate(v, pi)
+        q = jnp.stack(_q_cells(v, fp, cfg.slip, cfg.gamma))
+        new_pi = _greedy(q, active, pi)
+        stable = jnp.all(new_pi == pi)
+        return v, new_pi, stable & ev_conv, rounds + 1, sweeps + n
+
+    pi0 = _greedy(jnp.stack(_q_cells(v0, fp, cfg.slip, cfg.gamma)), active)
+    init = (v0, pi0, jnp.bool_(False), jnp.int32(0), jnp.int32(0))
+    v, pi, conv, rounds, sweeps = jax.lax.while_loop(lambda c: ~c[2] & (c[3] < cfg.max_policy_iters), body, init)
+    return _to_metres(v, float(resolution)), pi, rounds, sweeps, conv
+
+
+# ---------------------------------------------------------------------------------------------
+# Maps of the env
+# ---------------------------------------------------------------------------------------------
+def planning_grid(m, resolution: float, robot_radius: float, target=None):
+    """(free [H, W], target cell, start cell) of map ``m``: the grid with obstacles grown by the
+    robot radius rounded up to whole cells (as ``connectivity.connected``), the outside is wall;
+    the start, goal and target cells are free (the robot stands there / must reach them)."""
+    target = m.goal if target is None else target
+    cells = int(math.ceil(robot_radius / resolution - 1e-9))
+    free = ~inflate(m.grid != 0, cells)
+    t = world_to_cell(target, resolution)
+    s = world_to_cell(m.start, resolution)
+    g = world_to_cell(m.goal, resolution)
+    free = free.at[t[0], t[1]].set(True).at[s[0], s[1]].set(True).at[g[0], g[1]].set(True)
+    return free, t, s
+
+
+def shortest_path_length(m, params, target=None, cfg: DPConfig = DPConfig()) -> jax.Array:
+    """L* (m): value iteration's optimal cost-to-go (no slip) from the start cell of map ``m`` to
+    ``target`` (default: the goal) on its planning grid; +inf if unreachable. vmap over maps."""
+    cfg = dataclasses.replace(cfg, slip=0.0, gamma=1.0)
+    free, t, s = planning_grid(m, params.resolution, params.robot_radius, target)
+    v, _, _ = value_iteration(free, t, cfg, params.resolution)
+    return v[s[0], s[1]]
+
+
+# ---------------------------------------------------------------------------------------------
+# The planner policy (oracle with full map knowledge)
+# ---------------------------------------------------------------------------------------------
+_OFFSETS = jnp.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)], jnp.int32)  # [9, 2]
+
+
+def cost_to_go(v: jax.Array, p: jax.Array, resolution: float) -> jax.Array:
+    """Cost-to-go (m) of a point ``p`` = (x, y) metres from a cell value grid ``v`` [H, W]:
+    min over the 3×3 cells c around p's cell of V(c) + |p − centre(c)|.
+
+    At a cell centre this is V itself (a cell's best move leads to a neighbour whose centre is
+    exactly the move cost away), between centres it falls at rate 1 toward the next cell of an
+    optimal path, and it is finite next to the reachable cells even where V is +inf.
+    """
+    h, w = v.shape
+    rc = world_to_cell(p, resolution)[None, :] + _OFFSETS  # [9, 2] (row, col)
+    inside = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
+    rcc = jnp.clip(rc, 0, jnp.array([h - 1, w - 1]))
+    centre = (rcc[:, ::-1].astype(jnp.float32) + 0.5) * resolution  # (x, y)
+    val = v[rcc[:, 0], rcc[:, 1]] + jnp.linalg.norm(centre - p[None, :], axis=-1)
+    return jnp.min(jnp.where(inside, val, _INF))
+
+
+def planner_action(v_legs: jax.Array, state, params, clearance_margin: float = 0.05,
+                   blocked_penalty: float = 1e4, turn_tiebreak: float = 1e-3) -> jax.Array:
+    """The oracle's action for one robot: among the 8 env actions, the one whose predicted pose
+    (noise-free eq. 5.12 motion) keeps a clearance > d_col + ``clearance_margin`` × step length
+    from the boxes, the border and the moving discs where they will be after the step
+    (``world.move_discs``, as the env moves them), and has the lowest ``cost_to_go`` on V of the
+    current leg (``v_legs`` [legs, H, W]: leg 0 = to the goal, leg 1 = back to the start in
+    round-trip mode), plus one step length (all actions move one step, so it only matters for the
+    ordering with the penalties). A pose whose cell is blocked or unreachable on the planning grid
+    costs ``blocked_penalty`` more (inflated cells are physically free, so the robot may cross
+    them, but only when nothing else does); ``turn_tiebreak`` × |turn| (rad) breaks ties toward
+    straight moves. If every action collides, the one with the largest clearance. Pure; vmap over
+    robots.
+    """
+    legs = v_legs.shape[0]
+    v = v_legs[jnp.clip(state.leg, 0, legs - 1)]
+    res = params.resolution
+    theta = world.wrap_angle(state.theta + world.TURNS)  # [8]
+    pos = state.pos[None, :] + (world.STEP_SIGN * params.step_length)[:, None] * geometry.unit(theta)  # [8, 2]
+    discs = world.move_discs(state.discs, state.map, params) if state.discs.pos.shape[0] else state.discs
+    clear = jax.vmap(world.clearance, in_axes=(0, None, None, None))(pos, state.map, discs, params)
+    ctg = jax.vmap(lambda p: cost_to_go(v, p, res))(pos)
+    h, w = v.shape
+    cell = jnp.clip(jnp.floor(pos[:, ::-1] / res).astype(jnp.int32), 0, jnp.array([h - 1, w - 1]))  # (row, col)
+    blocked = ~jnp.isfinite(v[cell[:, 0], cell[:, 1]])
+    score = (params.step_length + ctg + jnp.where(blocked, blocked_penalty, 0.0)
+             + turn_tiebreak * jnp.abs(world.TURNS))
+    ok = clear > params.d_col + clearance_margin * params.step_length
+    score = jnp.where(ok, score, _INF)
+    a = jnp.argmin(score)
+    return jnp.where(jnp.isfinite(score[a]), a, jnp.argmax(clear)).astype(jnp.int32)
+
+
+class VIPlanner:
+    """Value-iteration planner for an env (the oracle: it sees the whole map).
+
+    ``V = planner.plan(maps)`` — maps batched [N] (``state.map``) — gives V [N, legs, H, W]
+    (metres, deterministic ``cfg`` values; legs = 2 in round-trip mode: to the goal and back to
+    the start); ``planner.policy(V)`` is a ``policy(obs [N, obs_size], env_state [N]) -> actions [N]``
+    for ``evaluation.rollout``. The robot does not use the safe-state rule: the oracle drives
+    every step.
+    """
+
+    def __init__(self, env, params, cfg: DPConfig = DPConfig(), clearance_margin: float = 0.05):
+        """``clearance_margin``: safety margin over d_col, in step lengths (see ``planner_action``)."""
+        self.env = env
+        self.params = params
+        self.cfg = cfg.validate()
+        self.clearance_margin = float(clearance_margin)
+
+    def plan_one(self, m) -> jax.Array:
+        p = self.params
+        targets = [m.goal, m.start] if p.round_trip else [m.goal]
+        out = []
+        for t in targets:
+            free, tc, _ = planning_grid(m, p.resolution, p.robot_radius, t)
+            out.append(value_iteration(free, tc, self.cfg, p.resolution)[0])
+        return jnp.stack(out)
+
+    def plan(self, maps) -> jax.Array:
+        return jax.vmap(self.plan_one)(maps)
+
+    def policy(self, v: jax.Array):
+        params, margin = self.params, self.clearance_margin
+
+        def act(obs, env_state):
+            return jax.vmap(lambda vv, s: planner_action(vv, s, params, margin))(v, env_state)
+
+        return act
