@@ -89,3 +89,24 @@ def test_nnql_learns_open_scene():
     success = float(np.mean(out["success"]))
     random_like = 0.25  # what 400 updates of 64 robots reach; a random policy collides almost always
     assert success >= 0.8, f"greedy success {success:.2f} after {cfg.num_updates} updates (random-ish: {random_like})"
+
+
+def test_thesis16_inputs_and_five_actions():
+    """Ablation layouts: 16 inputs (wall flags of the 5 front rays) and eq. 5.17's five outputs,
+    whose greedy actions are always among F, L30, L60, R30, R60 outside the safe state."""
+    import jaxnav
+    from jaxnav.algos.nnql import FIVE_ACTIONS, NNQL, OBS16, NNQLConfig
+
+    assert len(OBS16) == 16 and OBS16[11:] == (11, 12, 13, 18, 19)
+    assert [jaxnav.ACTION_NAMES[a] for a in FIVE_ACTIONS] == ["F", "L30", "L60", "R30", "R60"]
+    algo = NNQL(NNQLConfig(env="small", n_envs=8, num_updates=4, batch_size=16, replay_capacity=64,
+                           learning_starts=8, obs_layout="thesis16", action_set="five", safe_rule=False))
+    rs = algo.init(jax.random.PRNGKey(0))
+    assert rs.params["params"]["Dense_0"]["kernel"].shape == (16, 8)
+    assert rs.params["params"]["Dense_1"]["kernel"].shape == (8, 5)
+    rs, m = jax.jit(algo.run, static_argnums=1)(rs, 4)
+    a = algo.policy(rs.params)(rs.obs, rs.env_state)
+    assert set(np.asarray(a).tolist()) <= set(FIVE_ACTIONS)
+    assert set(np.asarray(algo.net_action(jnp.array(FIVE_ACTIONS))).tolist()) == set(range(5))
+    with pytest.raises(ValueError, match="--obs-layout='x': allowed values are 'thesis20', 'thesis16'"):
+        NNQLConfig(obs_layout="x").validate()

@@ -40,6 +40,10 @@ class NNQLConfig(LearnerConfig):
     """floor of T (a floor too low lets the greedy policy drift late in training)"""
     hidden: int = 8
     """hidden width of the Q-network (thesis: 8)"""
+    obs_layout: Literal["thesis20", "thesis16"] = "thesis20"
+    """network inputs: all 20 values of eq. 5.13, or the thesis's stated 16 (wall flags of the 5 front rays only)"""
+    action_set: Literal["all8", "five"] = "all8"
+    """network outputs: the 8 actions of eq. 5.12, or eq. 5.17's five (F, L30, L60, R30, R60)"""
     activation: Literal["sigmoid", "relu"] = "sigmoid"
     """hidden activation (thesis eq. 5.10: sigmoid)"""
     beta: float = 1.0
@@ -69,6 +73,8 @@ class NNQLConfig(LearnerConfig):
 
     def validate(self) -> "NNQLConfig":
         self.validate_common()
+        need(self, self.obs_layout in ("thesis20", "thesis16"), "obs_layout", "'thesis20', 'thesis16'")
+        need(self, self.action_set in ("all8", "five"), "action_set", "'all8', 'five'")
         need(self, self.activation in ("sigmoid", "relu"), "activation", "'sigmoid', 'relu'")
         need(self, self.optimizer in ("sgd", "adam"), "optimizer", "'sgd', 'adam'")
         need(self, self.replay_targets in ("stored", "recomputed"), "replay_targets", "'stored', 'recomputed'")
@@ -86,23 +92,35 @@ class NNQLConfig(LearnerConfig):
 def train_py_defaults(**overrides) -> NNQLConfig:
     """The configuration ``python train.py`` runs with no arguments (benchmarks/nnql_learning.py
     measures it): sparse reward + progress (docs/DESIGN.md), larger batches and a map refresh,
-    which kept the greedy policy steadier between checkpoints than the library defaults."""
+    which kept the greedy policy steadier between checkpoints than the library defaults, and 64
+    hidden units: with the thesis's 8, 2 of 5 seeds ended below 80% held-out success, with 64 all
+    5 reached 94.7-99.3% (benchmarks/results/ablations_gpu-h100.md). ``--nnql.hidden 8`` is the thesis net."""
     base = dict(env="thesis-250", n_envs=1024, num_updates=2500, batch_size=2048, maps_refresh_every=1000,
-                reward="sparse", progress_weight=0.1)
+                reward="sparse", progress_weight=0.1, hidden=64)
     return NNQLConfig(**{**base, **overrides})
 
 
+# Inputs of the thesis's stated 16-value state: D (9), V, I and the wall flags U of the five front
+# rays (0°, ±40°, ±80°: rays 0, 1, 2, 8, 7); eq. 5.13's 4 sets of attributes cannot add up to 16
+# otherwise without dropping distances (SPEC §1 keeps 20 as the default).
+OBS16 = tuple(range(11)) + tuple(11 + i for i in (0, 1, 2, 7, 8))
+# Eq. 5.17's five outputs: forward and the ±30°/±60° turns (no ±45°, no emergency backward step).
+FIVE_ACTIONS = (jaxnav.ACTION_NAMES.index("F"), jaxnav.ACTION_NAMES.index("L30"), jaxnav.ACTION_NAMES.index("L60"),
+                jaxnav.ACTION_NAMES.index("R30"), jaxnav.ACTION_NAMES.index("R60"))
+
+
 class QNetwork(nn.Module):
-    """Eq. 5.9/5.10/5.17: 20 → hidden → 8, sigmoid output (Q scaled to [0, 1])."""
+    """Eq. 5.9/5.10/5.17: 20 (or 16) → hidden → 8 (or 5), sigmoid output (Q scaled to [0, 1])."""
 
     hidden: int = 8
     activation: str = "sigmoid"
+    n_actions: int = jaxnav.NUM_ACTIONS
 
     @nn.compact
     def __call__(self, x):
         act = nn.sigmoid if self.activation == "sigmoid" else nn.relu
         x = act(nn.Dense(self.hidden)(x))
-        return nn.sigmoid(nn.Dense(jaxnav.NUM_ACTIONS)(x))
+        return nn.sigmoid(nn.Dense(self.n_actions)(x))
 
 
 def scale_q(q_true: jax.Array) -> jax.Array:
@@ -148,18 +166,40 @@ class NNQL(ParallelEnvs):
     def __init__(self, config: NNQLConfig, env_overrides: dict | None = None):
         self.config = config.validate()
         self._make_env(config, env_overrides)
-        self.net = QNetwork(config.hidden, config.activation)
+        self.five = config.action_set == "five"
+        self.net = QNetwork(config.hidden, config.activation, len(FIVE_ACTIONS) if self.five else jaxnav.NUM_ACTIONS)
         # Linear decay from lr to lr_end over the run (per SGD step): the greedy policy of a
         # constant-rate run keeps flipping between checkpoints; a decaying rate lets it settle.
         lr = optax.linear_schedule(config.lr, config.lr_end, config.num_updates * config.updates_per_step)
         self.tx = optax.adam(lr) if config.optimizer == "adam" else optax.sgd(lr)
 
     def q_values(self, params, obs):
+        """Q over the network's actions [.., 8 or 5] from the 20-value observation."""
+        if self.config.obs_layout == "thesis16":
+            obs = obs[..., jnp.array(OBS16)]
         return self.net.apply(params, obs)
+
+    def env_action(self, a):
+        """Network output index -> env action (identity for all 8)."""
+        return jnp.array(FIVE_ACTIONS, jnp.int32)[a] if self.five else a
+
+    def net_action(self, action):
+        """Env action -> network output index (actions outside the five, which only the safe rule
+        takes and which are never trained on, map to 0)."""
+        if not self.five:
+            return action
+        inv = jnp.zeros((jaxnav.NUM_ACTIONS,), jnp.int32).at[jnp.array(FIVE_ACTIONS)].set(
+            jnp.arange(len(FIVE_ACTIONS), dtype=jnp.int32))
+        return inv[action]
+
+    def act(self, params, obs, env_state, key=None, explore=None):
+        """Alg. 5.4 line 10 (``key`` given: explore) or Alg. 5.5 line 11 (greedy), then the safe rule."""
+        a = self.choose(self.q_values(params, obs), key, explore)
+        return self.safe_rule(env_state, self.env_action(a))
 
     def init(self, key: jax.Array) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
-        params = self.net.init(k_net, jnp.zeros((1, jaxnav.OBS_SIZE)))
+        params = self.net.init(k_net, jnp.zeros((1, len(OBS16) if self.config.obs_layout == "thesis16" else jaxnav.OBS_SIZE)))
         obs, env_state = self.reset_envs(k_env)
         cap = max(self.config.replay_capacity, 1)
         return RunnerState(params=params, target_params=params, opt_state=self.tx.init(params), env_state=env_state,
@@ -195,11 +235,12 @@ class NNQL(ParallelEnvs):
         obs, env_state, reward, term, trunc, info = self.step_envs(k_env, rs.env_state, action)
         next_obs = info["final_observation"]
         q = self.q_values(rs.params, rs.obs)
-        q_sa = jnp.take_along_axis(q, action[:, None], axis=-1)[:, 0]
+        a_net = self.net_action(action)
+        q_sa = jnp.take_along_axis(q, a_net[:, None], axis=-1)[:, 0]
         done_f = term.astype(jnp.float32)
         target = self._targets(rs.params, rs.target_params, reward, done_f, next_obs, q_sa)
         learn = ~safe
-        items = dict(obs=rs.obs, action=action, target=target, reward=reward, next_obs=next_obs, done=done_f)
+        items = dict(obs=rs.obs, action=a_net, target=target, reward=reward, next_obs=next_obs, done=done_f)
         if c.replay_capacity > 0:
             buf = replay.add(rs.buffer, learn, **items)
             ready = buf.count >= c.learning_starts
