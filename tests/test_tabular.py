@@ -249,3 +249,54 @@ def test_train_py_and_eval_py(algo, trained_runs):
     text = (run / "eval" / "report.md").read_text()
     assert text.startswith(f"# Evaluation of {algo}")
 
+
+# -- tabular Q-learning reaches the value-iteration policy ------------------------------------
+def test_qlearning_converges_to_the_value_iteration_policy():
+    """The Q update and the simultaneous-update rule above, run on ``dp``'s grid MDP of a tiny map."""
+    from jaxnav.algos import dp
+
+    free = np.ones((5, 5), bool)
+    free[1:4, 2] = False  # a wall with gaps above and below it
+    free[0, 0] = False
+    goal = (2, 4)
+    v, _, converged = dp.value_iteration(jnp.asarray(free), jnp.array(goal))
+    q_star = np.asarray(dp.q_values(v, jnp.asarray(free)))  # [8, H, W] optimal cost of each move (inf: not allowed)
+    assert bool(converged)
+    h, w = free.shape
+    # The same MDP for Q-learning: reward = -(move length), γ = 1, the goal terminal. A move dp does not
+    # allow (into a wall, off the grid, across a corner) leaves the robot in place at the move's cost,
+    # so it is never optimal and the greedy policies compare on dp's allowed moves.
+    nxt = np.zeros((h * w, 8), np.int32)
+    for r in range(h):
+        for c in range(w):
+            for k, (dy, dx) in enumerate(dp.MOVES):
+                rr, cc = r + dy, c + dx
+                ok = 0 <= rr < h and 0 <= cc < w and free[rr, cc] and (not (dy and dx) or (free[r + dy, c] and free[r, c + dx]))
+                nxt[r * w + c, k] = rr * w + cc if ok else r * w + c
+    cost = np.broadcast_to(np.asarray(dp.MOVE_CELLS, np.float32), (h * w, 8))
+    starts = np.array([r * w + c for r in range(h) for c in range(w) if free[r, c] and (r, c) != goal])
+    goal_i = goal[0] * w + goal[1]
+
+    def sweep(table, key):  # exploring starts: 512 random (s, a) pairs, one transition each, one batched update
+        ks, ka = jax.random.split(key)
+        s = jnp.asarray(starts)[jax.random.randint(ks, (512,), 0, len(starts))]
+        a = jax.random.randint(ka, (512,), 0, 8)
+        s2 = jnp.asarray(nxt)[s, a]
+        td = qlearning_td(table[s, a], -jnp.asarray(cost)[s, a], (s2 != goal_i).astype(jnp.float32), table[s2])
+        return tabular.apply_mean_td(table, s, a, td, jnp.ones((512,), bool), 0.5), None
+
+    table, _ = jax.jit(lambda k: jax.lax.scan(sweep, jnp.zeros((h * w, 8)), jax.random.split(k, 300)))(
+        jax.random.PRNGKey(0))
+    q = -np.asarray(table).reshape(h, w, 8).transpose(2, 0, 1)  # learned cost of each move, [8, H, W]
+    allowed = np.isfinite(q_star)
+    allowed[:, goal[0], goal[1]] = False  # the goal is absorbing: nothing is learned there
+    np.testing.assert_allclose(q[allowed], q_star[allowed], atol=1e-4)  # Q = Q* on every allowed move
+    srt = np.sort(np.where(allowed, q_star, np.inf), axis=0)
+    with np.errstate(invalid="ignore"):  # inf - inf on blocked cells
+        unique = (srt[1] - srt[0] > 1e-3) & free
+    unique[goal] = False
+    assert unique.sum() >= 10
+    np.testing.assert_array_equal(np.argmin(np.where(allowed, q, np.inf), axis=0)[unique],
+                                  np.argmin(q_star, axis=0)[unique])
+    np.testing.assert_array_equal(np.argmax(np.asarray(table), axis=1).reshape(h, w)[unique],
+                                  np.argmin(q_star, axis=0)[unique])  # the greedy policy of the table itself
