@@ -140,11 +140,17 @@ class NavEnv:
         return self.reset_episode(k_ep, m, discs, theta, params)
 
     # -- observation ------------------------------------------------------------------------
+    def sense(self, key: jax.Array, state: EnvState, target: jax.Array, params: EnvParams):
+        """The range readings (m from the rim; ``params.num_rays``, 9 by default), their labels
+        and I_t (goal in range and in sight). The MJX backend overrides this with MuJoCo
+        rangefinders (``jaxnav.backends.mjx``)."""
+        return sensors.sense_all(key, state.pos, state.theta, target, state.map, state.discs, params,
+                                 grid_dda=self.dda_cells)
+
     def observation(self, key: jax.Array, state: EnvState, params: EnvParams) -> jax.Array:
         """The 20-value state vector of eq. 5.13 (see the module docstring)."""
         target = state.target
-        dist, lab, i = sensors.sense_all(key, state.pos, state.theta, target, state.map, state.discs, params,
-                                         grid_dda=self.dda_cells)
+        dist, lab, i = self.sense(key, state, target, params)
         v = target_sector(state.pos, state.theta, target)
         return jnp.concatenate([
             dist / params.max_range,
@@ -154,11 +160,18 @@ class NavEnv:
         ])
 
     # -- dynamics ---------------------------------------------------------------------------
+    def move(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        """The motion of one step (eq. 5.12) and of the discs: ``(pos, theta, |turn| rad,
+        metres moved, discs)``. The raycast world moves kinematically; the MJX backend overrides
+        this with physics (``jaxnav.backends.mjx``)."""
+        pos, theta, turn, moved = world.motion(key, state.pos, state.theta, action, params)
+        discs = world.move_discs(state.discs, state.map, params) if self.n_discs else state.discs
+        return pos, theta, turn, moved, discs
+
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """One step without auto-reset. Returns (obs, state, reward, terminated, truncated, info)."""
         k_move, k_obs = jax.random.split(key)
-        pos, theta, turn, moved = world.motion(k_move, state.pos, state.theta, action, params)
-        discs = world.move_discs(state.discs, state.map, params) if self.n_discs else state.discs
+        pos, theta, turn, moved, discs = self.move(k_move, state, action, params)
         d_ro = world.clearance(pos, state.map, discs, params)
         d_rt = jnp.linalg.norm(state.target - pos)
         prop = world.state_property(d_ro, d_rt, params)

@@ -60,7 +60,7 @@ PROFILES: dict[str, Callable] = {
     "small": _small,
     "robotino": _robotino,
 }
-BACKENDS = ("raycast",)
+BACKENDS = ("raycast", "mjx")
 
 
 def _scene(path: str):
@@ -72,18 +72,24 @@ def _scene(path: str):
 
 
 def make(name: str, backend: str = "raycast", raycast: str = "boxes", n_discs: int | None = None,
-         **overrides) -> tuple[NavEnv, EnvParams]:
+         physics=None, **overrides) -> tuple[NavEnv, EnvParams]:
     """Build the env of profile ``name``; returns ``(env, default params)``.
 
     Args:
       name: one of ``PROFILES`` or ``"scene:PATH"``.
-      backend: ``"raycast"`` (the exact 2-D world).
-      raycast: ``"boxes"`` (analytic) or ``"grid"`` (DDA cell traversal).
+      backend: ``"raycast"`` (the exact 2-D world) or ``"mjx"`` (MuJoCo MJX physics,
+        ``jaxnav.backends.mjx``; same interface, observation and rewards).
+      raycast: ``"boxes"`` (analytic) or ``"grid"`` (DDA cell traversal); raycast backend only.
       n_discs: number of dynamic discs (default: the profile's).
+      physics: ``jaxnav.backends.mjcf.MjxPhysics`` (substeps, step time, ...); mjx backend only.
       **overrides: ``EnvParams`` fields to replace.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend={backend!r}: allowed values are {', '.join(map(repr, BACKENDS))}")
+    if backend == "mjx" and raycast != "boxes":
+        raise ValueError(f"raycast={raycast!r}: the mjx backend casts MuJoCo rays; allowed value is 'boxes' (the default)")
+    if backend != "mjx" and physics is not None:
+        raise ValueError(f"physics={physics!r}: only the 'mjx' backend takes physics settings")
     if name.startswith("scene:"):
         gen, params, discs = _scene(name[len("scene:"):])
     elif name in PROFILES:
@@ -97,7 +103,12 @@ def make(name: str, backend: str = "raycast", raycast: str = "boxes", n_discs: i
         raise ValueError(f"unknown EnvParams field(s) {bad}: allowed fields are {sorted(fields)}")
     params = params.replace(**overrides)
     validate_params(params)
-    env = NavEnv(gen, params, n_discs=discs if n_discs is None else n_discs, raycast=raycast, name=name)
+    n = discs if n_discs is None else n_discs
+    if backend == "mjx":
+        from jaxnav.backends.mjx import MjxNavEnv  # imports mujoco only when asked for
+
+        return MjxNavEnv(gen, params, n_discs=n, physics=physics, name=name), params
+    env = NavEnv(gen, params, n_discs=n, raycast=raycast, name=name)
     return env, params
 
 

@@ -110,8 +110,18 @@ def sense_all(key: jax.Array, pos: jax.Array, theta: jax.Array, target, m: Map, 
     if target is not None:
         visible = (goal_dist - params.robot_radius <= params.max_range) & (t[n] >= goal_dist)
         t, lab = t[:n], lab[:n]
-    dist = jnp.clip(t - params.robot_radius, 0.0, params.max_range)
-    in_range = t - params.robot_radius < params.max_range
+    dist, lab = finish_readings(key, t - params.robot_radius, lab, params)
+    return dist, lab, visible
+
+
+def finish_readings(key: jax.Array, rim: jax.Array, lab: jax.Array, params: EnvParams):
+    """Readings [n] and labels [n] from rim-to-hit distances ``rim`` [n] (``INF``-like when nothing
+    is hit) and hit labels: cap at R, label 0 beyond R, then the optional noise, dropout and
+    Robotino response, and the ``min_range`` fold. Shared by both backends (the MJX world's
+    rangefinders measure from the rim directly).
+    """
+    dist = jnp.clip(rim, 0.0, params.max_range)
+    in_range = rim < params.max_range
     lab = jnp.where(in_range, lab, 0)
     if params.sensor_noise > 0.0 or params.sensor_dropout > 0.0 or params.ir_robotino:
         k_noise, k_drop = jax.random.split(key)
@@ -127,4 +137,4 @@ def sense_all(key: jax.Array, pos: jax.Array, theta: jax.Array, target, m: Map, 
             lab = jnp.where(drop, 0, lab)
         dist = jnp.clip(dist, 0.0, params.max_range)
     dist = jnp.maximum(dist, params.min_range)
-    return dist, lab, visible
+    return dist, lab
