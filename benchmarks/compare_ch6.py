@@ -1,0 +1,201 @@
+"""Thesis chapter 6 made quantitative (issue 5): every learner and planner on the same held-out maps.
+
+Rows: NNQL, tabular Q-learning, SARSA, linear SARSA (greedy policies of trained checkpoints, with
+the safe-state rule), value iteration's planner (the full-map oracle), the PSO planner + path
+follower (thesis §6.2) and the reactive IR ("thermal", §6.3) navigator. Scenarios: the static
+thesis-250 maps and the same maps with moving discs (thesis-250-dynamic). Every row of a scenario
+runs on the same ``evaluation.heldout_keys`` maps, in this one run. SPL is against value
+iteration's optimum (``evaluation.optimal_length``), computed once per scenario.
+
+Columns: success / collision / timeout rates (95% Wilson intervals), path length and energy
+over successful episodes, SPL, decision time per step (one jitted batched policy call on
+``--batch`` robots, divided by the robots: µs per robot-step, best of 5) and planning time per
+map (the jitted planner over a batch, divided by its maps; 0 for reactive policies).
+
+Learners come from ``--runs NAME=RUN_DIR`` (train.py run folders); a learner with no run given
+is trained first with its ``python train.py --algo NAME`` defaults into ``--train-dir/NAME``
+(reused when it already holds a complete checkpoint).
+
+    PYTHONPATH=. python benchmarks/compare_ch6.py                     # 1000 maps, trains what is missing
+    PYTHONPATH=. python benchmarks/compare_ch6.py --maps 200 --runs nnql=runs/default
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+LEARNERS = ("nnql", "qlearning", "sarsa", "linear_sarsa")
+PLANNERS = ("value_iteration", "pso", "thermal")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--maps", type=int, default=1000, help="held-out maps per scenario")
+    p.add_argument("--batch", type=int, default=250, help="maps per jitted call")
+    p.add_argument("--seed", type=int, default=0, help="held-out map seed")
+    p.add_argument("--runs", nargs="*", default=[], metavar="NAME=RUN_DIR", help="trained learners to evaluate")
+    p.add_argument("--train-dir", default="runs/compare", help="where missing learners are trained")
+    p.add_argument("--methods", nargs="+", default=list(LEARNERS + PLANNERS), choices=LEARNERS + PLANNERS)
+    p.add_argument("--scenarios", nargs="+", default=["static", "dynamic"], choices=["static", "dynamic"])
+    p.add_argument("--name", default="compare_ch6")
+    p.add_argument("--no-save", action="store_true")
+    return p.parse_args(argv)
+
+
+def load_learner(name: str, run_dir: Path | None, train_dir: Path):
+    """(algo, params) of a trained learner: from ``run_dir`` or trained with train.py's defaults."""
+    import dataclasses
+
+    from jaxnav.run import checkpoint, trainer
+
+    if run_dir is None:
+        run_dir = train_dir / name
+        if not checkpoint.complete_steps(run_dir / "checkpoints"):
+            _, _, defaults = trainer.ALGOS[name]
+            print(f"training {name} with its train.py defaults into {run_dir} ...", flush=True)
+            t0 = time.time()
+            trainer.train(run_dir, name, dataclasses.asdict(defaults()), seed=0, progress=False, devices=1)
+            print(f"  trained in {time.time() - t0:.0f} s", flush=True)
+    step, meta = checkpoint.read_meta(run_dir / "checkpoints")
+    algo = trainer.make_algo(meta["algo"], meta["config"])
+    rs, meta = checkpoint.restore(run_dir / "checkpoints", trainer.abstract_state(algo), step)
+    return algo, rs.params, {"run": str(run_dir), "step": step, "env_steps": meta.get("env_steps"),
+                             "train_wall_s": meta.get("wall_time")}
+
+
+def best_time(fn, *a, repeats=5):
+    import jax
+
+    jax.block_until_ready(fn(*a))
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*a))
+        ts.append(time.perf_counter() - t0)
+    return min(ts)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import jax
+    import numpy as np
+
+    import _machine
+    import jaxnav
+    from jaxnav import evaluation, viewer
+    from jaxnav.algos import dp, pso, thermal
+
+    runs = dict(item.split("=", 1) for item in args.runs)
+    bad = sorted(set(runs) - set(LEARNERS))
+    if bad:
+        raise SystemExit(f"--runs {bad}: allowed names are {', '.join(LEARNERS)}")
+    learners = {}
+    for name in [m for m in args.methods if m in LEARNERS]:
+        learners[name] = load_learner(name, Path(runs[name]) if name in runs else None, Path(args.train_dir))
+
+    keys = evaluation.heldout_keys(args.seed, args.maps)
+    rows = []
+    for scen in args.scenarios:
+        env, params = jaxnav.make("thesis-250" if scen == "static" else "thesis-250-dynamic")
+        reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+        lopt_fn = jax.jit(jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution, params.robot_radius)))
+        batches = []
+        t0 = time.time()
+        for i in range(0, args.maps, args.batch):
+            k = keys[i:i + args.batch]
+            obs, st = reset(k, params)
+            batches.append((k, obs, st, np.asarray(lopt_fn(st.map))))
+        print(f"[{scen}] {args.maps} maps and their value-iteration optimum in {time.time() - t0:.1f} s", flush=True)
+        l_opt = np.concatenate([b[3] for b in batches])
+        planner = dp.VIPlanner(env, params)
+
+        def method(name):
+            """(make_policy(keys, state) -> policy, plan(keys, state) -> anything, is_planner)."""
+            if name in learners:
+                algo, p, _ = learners[name]
+                return (lambda k, s: algo.policy(p)), None
+            if name == "value_iteration":
+                return (lambda k, s: planner.policy(planner.plan(s.map))), (lambda k, s: planner.plan(s.map))
+            if name == "pso":
+                pk = lambda k: jax.vmap(lambda kk: jax.random.fold_in(kk, 7))(k)
+                return ((lambda k, s: pso.make_policy(pk(k), s, params)[0]),
+                        (lambda k, s: pso.plan_batch(pk(k), s.map, params)))
+            return (lambda k, s: thermal.make_policy(params)), None
+
+        for name in args.methods:
+            make_policy, plan = method(name)
+
+            def run(k, obs, st, make_policy=make_policy):
+                policy = make_policy(k, st)
+                out, _ = evaluation.rollout(env, params, policy, obs, st, jax.random.fold_in(k[0], 1), params.max_steps)
+                return out
+
+            fn = jax.jit(run)
+            t0 = time.time()
+            outs = [jax.tree.map(np.asarray, fn(k, obs, st)) for k, obs, st, _ in batches]
+            wall = time.time() - t0
+            out = {kk: np.concatenate([o[kk] for o in outs]) for kk in outs[0]}
+            res = evaluation.summarize(out, l_opt)
+            # Timing columns on the first batch.
+            k, obs, st, _ = batches[0]
+            n = obs.shape[0]
+            pol = jax.jit(lambda k, obs, st: make_policy(k, st)(obs, st))
+            decide_us = 1e6 * best_time(pol, k, obs, st) / n
+            if name in ("value_iteration", "pso"):
+                # The policy call above includes planning for these: time the plan apart and subtract.
+                plan_s = best_time(jax.jit(plan), k, st, repeats=2) / n
+                act_fn = jax.jit(lambda obs, st, pl: (planner.policy(pl)(obs, st) if name == "value_iteration"
+                                                      else pso.follower_policy(pl[0], params)(obs, st)))
+                pl = jax.jit(plan)(k, st)
+                decide_us = 1e6 * best_time(act_fn, obs, st, pl) / n
+            else:
+                plan_s = 0.0
+            row = {"scenario": scen, "method": name, **{kk: res[kk] for kk in ("success", "collision", "timeout", "spl",
+                   "path_length_successful", "energy_successful", "steps_successful")},
+                   "decision_us_per_robot_step": decide_us, "planning_s_per_map": plan_s, "eval_wall_s": round(wall, 1),
+                   "n_maps": args.maps}
+            if name in learners:
+                row["checkpoint"] = learners[name][2]
+            rows.append(row)
+            print(f"[{scen}] {name:>15}: success {res['success']['rate']:.3f}, collision {res['collision']['rate']:.3f}, "
+                  f"SPL {res['spl']['mean']:.3f}, decide {decide_us:.2f} µs/robot-step, plan {plan_s * 1e3:.1f} ms/map "
+                  f"({wall:.0f} s)", flush=True)
+
+    def pct(x):
+        return f"{100 * x['rate']:.1f} [{100 * x['ci95'][0]:.1f}, {100 * x['ci95'][1]:.1f}]"
+
+    lines = [f"{args.maps} held-out thesis-250 maps per scenario (seed {args.seed}), every row on the same maps; "
+             "dynamic = the same profile with moving discs. Rates in % with 95% Wilson intervals.", "",
+             "| scenario | method | success % | collision % | timeout % | SPL | path (m) | energy | decision µs/robot-step | planning ms/map |",
+             "|---|---|---|---|---|---|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['scenario']} | {r['method']} | {pct(r['success'])} | {pct(r['collision'])} | "
+                     f"{pct(r['timeout'])} | {r['spl']['mean']:.3f} | {r['path_length_successful']['mean']:.1f} | "
+                     f"{r['energy_successful']['mean']:.1f} | {r['decision_us_per_robot_step']:.2f} | "
+                     f"{1e3 * r['planning_s_per_map']:.1f} |")
+    md = "\n".join(lines)
+    print(md)
+    if not args.no_save:
+        fig = os.path.join(_machine.RESULTS_DIR, f"{args.name}_{_machine.device_tag()}.png")
+        cats = list(dict.fromkeys(r["method"] for r in rows))
+        series = {f"{s} success": [next(r["success"]["rate"] for r in rows if r["method"] == c and r["scenario"] == s)
+                                   for c in cats] for s in args.scenarios}
+        series.update({f"{s} SPL": [next(r["spl"]["mean"] for r in rows if r["method"] == c and r["scenario"] == s)
+                                    for c in cats] for s in args.scenarios})
+        viewer.bar_chart_png(fig, cats, series, "rate / SPL", title="Chapter 6: learners vs planners, same held-out maps")
+        meta = {"command": "python benchmarks/compare_ch6.py " + shlex.join(argv if argv is not None else sys.argv[1:]),
+                "notes": f"Bar chart: {os.path.basename(fig)}. Learner checkpoints: "
+                         + "; ".join(f"{k}: {v[2]}" for k, v in learners.items())}
+        print(_machine.save_results(args.name, rows, meta, md + f"\n\n![chart]({os.path.basename(fig)})\n"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
