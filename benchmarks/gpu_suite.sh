@@ -12,12 +12,15 @@ for s in "${steps[@]}"; do
   case $s in
     train) run 150 python3 benchmarks/train_throughput.py --n-envs 4096 16384 65536 --steps 100 --repeats 3 \
              --variant default: --variant online:replay_capacity=0 ;;
+    train64k) run 90 python3 benchmarks/train_throughput.py --n-envs 65536 --steps 100 --repeats 3 --no-env-only \
+             --name train_throughput_hidden64 ;;
+    ablate16) run 120 python3 benchmarks/ablations.py --only obs16 actions5 --name ablations_obs16_actions5 ;;
     env) run 120 python3 benchmarks/env_throughput.py --raycast boxes --n-envs 16384 65536 131072 262144 ;;
     learn) run 120 python3 benchmarks/nnql_learning.py ;;
     dp) [ -f benchmarks/dp_throughput.py ] && run 90 python3 benchmarks/dp_throughput.py --batch-sizes 1 32 128 512 ;;
     ablate) run 240 python3 benchmarks/ablations.py --quick ;;
     mjx) [ -f benchmarks/mjx_throughput.py ] && run 120 python3 benchmarks/mjx_throughput.py ;;
-    compare) [ -f benchmarks/compare_ch6.py ] && run 200 python3 benchmarks/compare_ch6.py ;;
+    compare) [ -f benchmarks/compare_ch6.py ] && run 240 python3 benchmarks/compare_ch6.py ;;
     *) echo "unknown step $s" ;;
   esac
 done
