@@ -220,9 +220,10 @@ def trained_runs(tmp_path_factory):
     runs = tmp_path_factory.mktemp("classical_runs")
     procs = {}
     for algo in LEARNERS:
+        refresh = "10" if algo == "sarsa" else "0"  # TDLearner.refresh_maps (one more compile) once is enough
         args = ["train.py", "--algo", algo, f"--{algo}.env", "small", f"--{algo}.n-envs", "8",
-                f"--{algo}.num-updates", "20", f"--{algo}.maps-refresh-every", "10", "--chunk", "10", "--no-progress",
-                "--runs-dir", str(runs), "--run-name", algo]
+                f"--{algo}.num-updates", "20", f"--{algo}.maps-refresh-every", refresh, "--chunk", "10",
+                "--no-progress", "--runs-dir", str(runs), "--run-name", algo]
         procs[algo] = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
                                        stderr=subprocess.PIPE, text=True)
     yield runs, procs
