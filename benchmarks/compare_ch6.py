@@ -44,6 +44,7 @@ def parse_args(argv=None):
     p.add_argument("--train-dir", default="runs/compare", help="where missing learners are trained")
     p.add_argument("--methods", nargs="+", default=list(LEARNERS + PLANNERS), choices=LEARNERS + PLANNERS)
     p.add_argument("--scenarios", nargs="+", default=["static", "dynamic"], choices=["static", "dynamic"])
+    p.add_argument("--timing-maps", type=int, default=64, help="maps of the timing columns")
     p.add_argument("--name", default="compare_ch6")
     p.add_argument("--no-save", action="store_true")
     return p.parse_args(argv)
@@ -84,6 +85,7 @@ def best_time(fn, *a, repeats=5):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    args.argv = list(argv if argv is not None else sys.argv[1:])
     import jax
     import numpy as np
 
@@ -143,19 +145,21 @@ def main(argv=None) -> int:
             wall = time.time() - t0
             out = {kk: np.concatenate([o[kk] for o in outs]) for kk in outs[0]}
             res = evaluation.summarize(out, l_opt)
-            # Timing columns on the first batch.
+            # Timing columns on the first ``--timing-maps`` maps of the first batch.
             k, obs, st, _ = batches[0]
+            k, obs, st = k[:args.timing_maps], obs[:args.timing_maps], jax.tree.map(lambda x: x[:args.timing_maps], st)
             n = obs.shape[0]
-            pol = jax.jit(lambda k, obs, st: make_policy(k, st)(obs, st))
-            decide_us = 1e6 * best_time(pol, k, obs, st) / n
             if name in ("value_iteration", "pso"):
-                # The policy call above includes planning for these: time the plan apart and subtract.
-                plan_s = best_time(jax.jit(plan), k, st, repeats=2) / n
+                # Planning timed apart (one call after a warm-up), then the per-step decision on the plan.
+                plan_fn = jax.jit(plan)
+                plan_s = best_time(plan_fn, k, st, repeats=1) / n
+                pl = plan_fn(k, st)
                 act_fn = jax.jit(lambda obs, st, pl: (planner.policy(pl)(obs, st) if name == "value_iteration"
                                                       else pso.follower_policy(pl[0], params)(obs, st)))
-                pl = jax.jit(plan)(k, st)
                 decide_us = 1e6 * best_time(act_fn, obs, st, pl) / n
             else:
+                pol = jax.jit(lambda k, obs, st: make_policy(k, st)(obs, st))
+                decide_us = 1e6 * best_time(pol, k, obs, st) / n
                 plan_s = 0.0
             row = {"scenario": scen, "method": name, **{kk: res[kk] for kk in ("success", "collision", "timeout", "spl",
                    "path_length_successful", "energy_successful", "steps_successful")},
@@ -167,6 +171,16 @@ def main(argv=None) -> int:
             print(f"[{scen}] {name:>15}: success {res['success']['rate']:.3f}, collision {res['collision']['rate']:.3f}, "
                   f"SPL {res['spl']['mean']:.3f}, decide {decide_us:.2f} µs/robot-step, plan {plan_s * 1e3:.1f} ms/map "
                   f"({wall:.0f} s)", flush=True)
+
+        if not args.no_save:
+            save(args, rows, learners)
+    return 0
+
+
+def save(args, rows, learners):
+    """Table, bar chart and JSON of the rows so far (rewritten after each scenario)."""
+    import _machine
+    from jaxnav import viewer
 
     def pct(x):
         return f"{100 * x['rate']:.1f} [{100 * x['ci95'][0]:.1f}, {100 * x['ci95'][1]:.1f}]"
@@ -182,19 +196,19 @@ def main(argv=None) -> int:
                      f"{1e3 * r['planning_s_per_map']:.1f} |")
     md = "\n".join(lines)
     print(md)
-    if not args.no_save:
+    if True:
+        scen_done = list(dict.fromkeys(r["scenario"] for r in rows))
         fig = os.path.join(_machine.RESULTS_DIR, f"{args.name}_{_machine.device_tag()}.png")
         cats = list(dict.fromkeys(r["method"] for r in rows))
         series = {f"{s} success": [next(r["success"]["rate"] for r in rows if r["method"] == c and r["scenario"] == s)
-                                   for c in cats] for s in args.scenarios}
+                                   for c in cats] for s in scen_done}
         series.update({f"{s} SPL": [next(r["spl"]["mean"] for r in rows if r["method"] == c and r["scenario"] == s)
-                                    for c in cats] for s in args.scenarios})
+                                    for c in cats] for s in scen_done})
         viewer.bar_chart_png(fig, cats, series, "rate / SPL", title="Chapter 6: learners vs planners, same held-out maps")
-        meta = {"command": "python benchmarks/compare_ch6.py " + shlex.join(argv if argv is not None else sys.argv[1:]),
+        meta = {"command": "python benchmarks/compare_ch6.py " + shlex.join(args.argv),
                 "notes": f"Bar chart: {os.path.basename(fig)}. Learner checkpoints: "
                          + "; ".join(f"{k}: {v[2]}" for k, v in learners.items())}
         print(_machine.save_results(args.name, rows, meta, md + f"\n\n![chart]({os.path.basename(fig)})\n"))
-    return 0
 
 
 if __name__ == "__main__":
