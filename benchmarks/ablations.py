@@ -11,7 +11,7 @@ Wall time: the vmapped training call of all seeds, compile excluded (reported ap
 
     PYTHONPATH=. python benchmarks/ablations.py --quick          # reduced grid, < 10 min on 2 CPU cores
     PYTHONPATH=. python benchmarks/ablations.py                  # the whole grid (a GPU is best)
-    PYTHONPATH=. python benchmarks/ablations.py --only baseline sparse_vs_thesis_reward
+    PYTHONPATH=. python benchmarks/ablations.py --only baseline thesis_reward hidden8
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 # name -> (what changes, NNQLConfig overrides, env overrides)
 VARIANTS = {
     "baseline": ("train.py defaults: Boltzmann, replay, safe rule, sparse+progress reward, 20 inputs, 8 actions, "
-                 "8 sigmoid hidden units, no target net", {}, {}),
+                 "64 sigmoid hidden units, no target net", {}, {}),
     "epsilon_greedy": ("ε-greedy (1.0 → 0.01, ×0.5 per round) instead of Boltzmann",
                        {"exploration": "epsilon", "epsilon_decay": 0.5}, {}),
     "online_updates": ("online single-step updates (no replay store)", {"replay_capacity": 0}, {}),
@@ -37,7 +37,7 @@ VARIANTS = {
                       {}),
     "obs16": ("the thesis's stated 16 inputs (wall flags of the 5 front rays only)", {"obs_layout": "thesis16"}, {}),
     "actions5": ("5 actions (F, L30, L60, R30, R60) as eq. 5.17's five outputs", {"action_set": "five"}, {}),
-    "hidden64": ("64 hidden units instead of 8", {"hidden": 64}, {}),
+    "hidden8": ("the thesis's 8 hidden units instead of 64", {"hidden": 8}, {}),
     "relu": ("ReLU hidden layer instead of sigmoid", {"activation": "relu"}, {}),
     "target_network": ("bootstrap from a target network copied every 200 updates", {"target_network": True}, {}),
     "double_q": ("double Q-learning (online net picks, target net values)",

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train env learn dp ablate mjx compare. Each step has its own time limit, so one slow
+# Steps: train train64k env learn dp ablate ablate_full mjx compare (default: the ones without digits
+# or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 set -u
 export PYTHONUNBUFFERED=1
@@ -14,11 +15,11 @@ for s in "${steps[@]}"; do
              --variant default: --variant online:replay_capacity=0 ;;
     train64k) run 90 python3 benchmarks/train_throughput.py --n-envs 65536 --steps 100 --repeats 3 --no-env-only \
              --name train_throughput_hidden64 ;;
-    ablate16) run 120 python3 benchmarks/ablations.py --only obs16 actions5 --name ablations_obs16_actions5 ;;
     env) run 120 python3 benchmarks/env_throughput.py --raycast boxes --n-envs 16384 65536 131072 262144 ;;
     learn) run 120 python3 benchmarks/nnql_learning.py ;;
     dp) [ -f benchmarks/dp_throughput.py ] && run 90 python3 benchmarks/dp_throughput.py --batch-sizes 1 32 128 512 ;;
-    ablate) run 240 python3 benchmarks/ablations.py --quick ;;
+    ablate) run 180 python3 benchmarks/ablations.py --quick ;;
+    ablate_full) run 330 python3 benchmarks/ablations.py ;;
     mjx) [ -f benchmarks/mjx_throughput.py ] && run 120 python3 benchmarks/mjx_throughput.py ;;
     compare) [ -f benchmarks/compare_ch6.py ] && run 240 python3 benchmarks/compare_ch6.py ;;
     *) echo "unknown step $s" ;;

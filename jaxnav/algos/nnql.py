@@ -94,7 +94,7 @@ def train_py_defaults(**overrides) -> NNQLConfig:
     measures it): sparse reward + progress (docs/DESIGN.md), larger batches and a map refresh,
     which kept the greedy policy steadier between checkpoints than the library defaults, and 64
     hidden units: with the thesis's 8, 2 of 5 seeds ended below 80% held-out success, with 64 all
-    5 reached 94.7-99.3% (benchmarks/results/ablations_gpu-h100.md). ``--nnql.hidden 8`` is the thesis net."""
+    5 reached 94.7-99.3% (benchmarks/results/ablations_hidden8base_gpu-h100.md). ``--nnql.hidden 8`` is the thesis net."""
     base = dict(env="thesis-250", n_envs=1024, num_updates=2500, batch_size=2048, maps_refresh_every=1000,
                 reward="sparse", progress_weight=0.1, hidden=64)
     return NNQLConfig(**{**base, **overrides})
