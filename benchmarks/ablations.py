@@ -88,7 +88,8 @@ def main(argv=None) -> int:
 
     import _machine
     from jaxnav import evaluation, viewer
-    from jaxnav.algos.nnql import NNQL, run_chunks, train_py_defaults
+    from jaxnav.algos.common import run_chunks
+    from jaxnav.algos.nnql import NNQL, train_py_defaults
 
     keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
     rows, curves = [], {}
