@@ -71,6 +71,9 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true", help=f"reduced grid {QUICK} and budget (< 10 min on 2 CPU cores)")
     p.add_argument("--name", default=None, help="result file stem (default ablations or ablations_quick)")
     p.add_argument("--no-save", action="store_true")
+    p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                   help="no training: join result files of runs over disjoint --only sets (same budget) into one "
+                        "table under --name, e.g. parts run side by side on one GPU")
     a = p.parse_args(argv)
     a.n_envs = a.n_envs or (256 if a.quick else 1024)
     a.num_updates = a.num_updates or (1000 if a.quick else 2500)
@@ -82,12 +85,12 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.merge:
+        return merge(args, argv)
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    import _machine
-    from jaxnav import evaluation, viewer
+    from jaxnav import evaluation
     from jaxnav.algos.common import run_chunks
     from jaxnav.algos.nnql import NNQL, train_py_defaults
 
@@ -148,12 +151,23 @@ def main(argv=None) -> int:
                "auc": t_interval(auc), "per_seed": {"success": succ, "collision": coll, "spl": spl,
                                                     "auc": auc.tolist()},
                "train_wall_s": round(train_s, 2), "compile_s": round(compile_s, 2), "eval_s": round(eval_s, 2),
-               "env_steps_per_seed": args.n_envs * args.num_updates}
+               "env_steps_per_seed": args.n_envs * args.num_updates, "curve": curves[name].tolist()}
         rows.append(row)
         print(f"{name:>16}: success {row['success'][0]:.3f} [{row['success'][1]:.3f}, {row['success'][2]:.3f}]  "
               f"SPL {row['spl'][0]:.3f}  AUC {row['auc'][0]:.3f}  train {train_s:.1f} s (+{compile_s:.1f} compile)",
               flush=True)
         del rs, m, outs, maps, compiled
+        report(args, rows, argv, time.time() - t_all, final=name == args.variants[-1])
+    return 0
+
+
+def report(args, rows, argv, wall_s: float, final: bool = True, notes: str = "") -> None:
+    """Print the table of ``rows``; unless ``--no-save``, (re)write the result files and curves, so a
+    run cut short keeps every variant it finished."""
+    import numpy as np
+
+    import _machine
+    from jaxnav import viewer
 
     def ci(v):
         return f"{v[0]:.3f} [{v[1]:.3f}, {v[2]:.3f}]"
@@ -166,19 +180,50 @@ def main(argv=None) -> int:
     for r in rows:
         lines.append(f"| {r['variant']} | {r['what']} | {ci(r['success'])} | {ci(r['collision'])} | {ci(r['spl'])} | "
                      f"{ci(r['auc'])} | {r['train_wall_s']} | {r['compile_s']} |")
-    md = "\n".join(lines)
-    print(md)
-    print(f"total {time.time() - t_all:.0f} s")
-    if not args.no_save:
-        x = np.linspace(0.05, 1.0, 20) * args.n_envs * args.num_updates
-        fig = os.path.join(_machine.RESULTS_DIR, f"{args.name}_{_machine.device_tag()}_curves.png")
-        viewer.plot_curves_png(fig, x, curves, "env steps per seed", "training-episode success rate",
-                               title=f"NNQL ablations: learning curves (mean of {args.seeds} seeds)")
-        meta = {"command": "python benchmarks/ablations.py " + shlex.join(argv if argv is not None else sys.argv[1:]),
-                "seeds": args.seeds, "n_envs": args.n_envs, "num_updates": args.num_updates, "maps": args.maps,
-                "env": args.env, "total_wall_s": round(time.time() - t_all, 1),
-                "notes": f"Learning curves: {os.path.basename(fig)}"}
-        print(_machine.save_results(args.name, rows, meta, md + f"\n\n![curves]({os.path.basename(fig)})\n"))
+    if not final:
+        lines += ["", f"(partial: {len(rows)} of {len(args.variants)} variants so far)"]
+    md = "\n".join(lines) + (f"\n\n{notes}" if notes else "")
+    if final:
+        print(md)
+        print(f"total {wall_s:.0f} s")
+    if args.no_save:
+        return
+    x = np.linspace(0.05, 1.0, 20) * args.n_envs * args.num_updates
+    fig = os.path.join(_machine.RESULTS_DIR, f"{args.name}_{_machine.device_tag()}_curves.png")
+    viewer.plot_curves_png(fig, x, {r["variant"]: np.asarray(r["curve"]) for r in rows}, "env steps per seed",
+                           "training-episode success rate",
+                           title=f"NNQL ablations: learning curves (mean of {args.seeds} seeds)")
+    meta = {"command": "python benchmarks/ablations.py " + shlex.join(argv if argv is not None else sys.argv[1:]),
+            "seeds": args.seeds, "n_envs": args.n_envs, "num_updates": args.num_updates, "maps": args.maps,
+            "env": args.env, "total_wall_s": round(wall_s, 1), "complete": final,
+            "notes": f"Learning curves: {os.path.basename(fig)}" + (f". {notes}" if notes else "")}
+    paths = _machine.save_results(args.name, rows, meta, md + f"\n\n![curves]({os.path.basename(fig)})\n")
+    if final:
+        print(paths)
+
+
+def merge(args, argv) -> int:
+    """``--merge``: one table from several result files of the same budget (see the flag's help)."""
+    import json
+
+    parts = []
+    for path in args.merge:
+        try:
+            with open(path) as f:
+                parts.append(json.load(f))
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"--merge {path}: not a readable ablations result file ({e})")
+    budget = [(p.get("seeds"), p.get("n_envs"), p.get("num_updates"), p.get("maps"), p.get("env")) for p in parts]
+    if len(set(budget)) != 1:
+        raise SystemExit(f"--merge: the files differ in (seeds, n_envs, num_updates, maps, env): {budget}")
+    by_name = {r["variant"]: r for p in parts for r in p["rows"]}
+    rows = [by_name[v] for v in VARIANTS if v in by_name]
+    args.seeds, args.n_envs, args.num_updates, args.maps, args.env = budget[0]
+    args.variants = [r["variant"] for r in rows]
+    args.name = args.name or "ablations"
+    notes = (f"Merged from {len(parts)} runs ({', '.join(os.path.basename(p) for p in args.merge)}) that ran side by "
+             "side on this machine, so wall and compile times are those of a shared device.")
+    report(args, rows, argv, max(p.get("total_wall_s", 0.0) for p in parts), final=True, notes=notes)
     return 0
 
 
