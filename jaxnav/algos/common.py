@@ -18,6 +18,7 @@ import jax.numpy as jnp
 
 import jaxnav
 from jaxnav import exploration
+from jaxnav.checks import require
 
 METRIC_KEYS = ("episodes", "successes", "collisions", "timeouts", "return_sum", "reward", "loss", "explore",
                "safe_fraction")
@@ -26,7 +27,7 @@ METRIC_KEYS = ("episodes", "successes", "collisions", "timeouts", "return_sum", 
 def need(config, ok: bool, field: str, allowed: str) -> None:
     """Raise ``ValueError("--field=value: allowed values are ...")`` unless ``ok``."""
     if not ok:
-        raise ValueError(f"--{field.replace('_', '-')}={getattr(config, field)!r}: allowed values are {allowed}")
+        require(False, f"--{field.replace('_', '-')}", getattr(config, field), allowed)
 
 
 @dataclass(frozen=True)

@@ -87,7 +87,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav import geometry, world
-from jaxnav.generators.connectivity import flood_fill_bits, inflate, pack_bits, world_to_cell
+from jaxnav.checks import checker
+from jaxnav.generators.connectivity import broadcast_unbatched, flood_fill_bits, inflate, pack_bits, world_to_cell
 
 SQRT2 = math.sqrt(2.0)
 # (d_row, d_col) = (dy, dx) of move k: direction 45°·k counter-clockwise from +x.
@@ -123,18 +124,13 @@ class DPConfig:
     max_policy_iters: int = 512
 
     def validate(self) -> "DPConfig":
-        def need(ok, msg):
-            if not ok:
-                raise ValueError(msg)
-        need(isinstance(self.tol, (int, float)) and self.tol >= 0, f"tol={self.tol!r}: allowed values are floats >= 0")
+        need = checker(self)
+        need(isinstance(self.tol, (int, float)) and self.tol >= 0, "tol", "floats >= 0")
         for name in ("max_iters", "sweeps_per_check", "eval_iters", "max_policy_iters"):
             v = getattr(self, name)
-            need(isinstance(v, int) and not isinstance(v, bool) and v >= 1,
-                 f"{name}={v!r}: allowed values are integers >= 1")
-        need(isinstance(self.slip, (int, float)) and 0.0 <= self.slip < 1.0,
-             f"slip={self.slip!r}: allowed values are floats in [0, 1)")
-        need(isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0,
-             f"gamma={self.gamma!r}: allowed values are floats in (0, 1]")
+            need(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "integers >= 1")
+        need(isinstance(self.slip, (int, float)) and 0.0 <= self.slip < 1.0, "slip", "floats in [0, 1)")
+        need(isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0, "gamma", "floats in (0, 1]")
         return self
 
 
@@ -376,11 +372,7 @@ def _vi_cv(cfg: DPConfig, resolution: float):
 
     @vi.def_vmap
     def vi_vmap(axis_size, in_batched, free, goal_cell):
-        free_b, goal_b = in_batched
-        if not free_b:
-            free = jnp.broadcast_to(free, (axis_size,) + free.shape)
-        if not goal_b:
-            goal_cell = jnp.broadcast_to(goal_cell, (axis_size,) + goal_cell.shape)
+        free, goal_cell = broadcast_unbatched(axis_size, in_batched, free, goal_cell)
         out = jax.lax.platform_dependent(
             free, goal_cell, cpu=functools.partial(_vi_chunked, cfg=cfg, resolution=resolution),
             default=functools.partial(_vi_batch, cfg=cfg, resolution=resolution))

@@ -82,6 +82,7 @@ import jax.numpy as jnp
 
 from jaxnav import world
 from jaxnav.algos import thermal
+from jaxnav.checks import checker
 from jaxnav.sensors import map_size
 from jaxnav.types import NUM_RAYS, EnvParams, Map
 
@@ -126,9 +127,7 @@ class PSOConfig:
     """std of the noise on the initial arc paths, as a fraction of the start-goal distance / (K + 1)"""
 
     def validate(self) -> "PSOConfig":
-        def need(ok, field, allowed):
-            if not ok:
-                raise ValueError(f"PSOConfig.{field}={getattr(self, field)!r}: allowed values are {allowed}")
+        need = checker(self, "PSOConfig.")
         need(isinstance(self.n_particles, int) and self.n_particles >= 2, "n_particles", "integers >= 2")
         need(isinstance(self.n_iters, int) and self.n_iters >= 1, "n_iters", "integers >= 1")
         need(isinstance(self.n_waypoints, int) and self.n_waypoints >= 1, "n_waypoints", "integers >= 1")
@@ -162,9 +161,7 @@ class FollowerConfig:
     """(swerve) look-ahead of that check, in step lengths (the swept segment continues straight)"""
 
     def validate(self) -> "FollowerConfig":
-        def need(ok, field, allowed):
-            if not ok:
-                raise ValueError(f"FollowerConfig.{field}={getattr(self, field)!r}: allowed values are {allowed}")
+        need = checker(self, "FollowerConfig.")
         need(self.lookahead > 0, "lookahead", "> 0")
         need(self.safety in ("none", "swerve"), "safety", "'none', 'swerve'")
         need(self.safety_distance >= 0, "safety_distance", ">= 0")

@@ -56,6 +56,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from jaxnav.checks import checker
 from jaxnav.types import NUM_RAYS, EnvParams
 
 # Turn of each action in radians (F, L30, L45, L60, R30, R45, R60) and B.
@@ -96,9 +97,7 @@ class ThermalConfig:
     """guard: an action whose step passes closer than this (m, rim) to a sensed point is replaced"""
 
     def validate(self) -> "ThermalConfig":
-        def need(ok, field, allowed):
-            if not ok:
-                raise ValueError(f"ThermalConfig.{field}={getattr(self, field)!r}: allowed values are {allowed}")
+        need = checker(self, "ThermalConfig.")
         need(self.d_set > 0, "d_set", "> 0")
         need(self.wall_range > self.d_set, "wall_range", f"> d_set = {self.d_set}")
         need(self.k_dist >= 0, "k_dist", ">= 0")

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jaxnav.checks import checker
 from jaxnav.sensors import ray_offsets_deg
 from jaxnav.types import NUM_RAYS, OBJECT, RAY_SPACING_DEG, WALL
 
@@ -78,9 +79,7 @@ class MjxPhysics:
     """boxes (nearest first) the robot can collide with in one action; 0 = every box and border wall"""
 
     def validate(self) -> "MjxPhysics":
-        def need(ok, field, allowed):
-            if not ok:
-                raise ValueError(f"physics.{field}={getattr(self, field)!r}: allowed values are {allowed}")
+        need = checker(self, "physics.")
         need(isinstance(self.substeps, int) and self.substeps >= 1, "substeps", "integers >= 1")
         need(self.step_time > 0, "step_time", "> 0")
         need(self.robot_mass > 0, "robot_mass", "> 0")
