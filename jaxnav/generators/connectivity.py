@@ -328,6 +328,11 @@ def _settle_chunked(free: jax.Array, dist0: jax.Array, max_rounds: int) -> jax.A
 _CV_CACHE: dict = {}
 
 
+def broadcast_unbatched(axis_size: int, in_batched, *args):
+    """In a ``custom_vmap`` rule: give every argument the batch axis, broadcasting the unbatched ones."""
+    return tuple(a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip(args, in_batched))
+
+
 def _fast_distance_cv(max_rounds: int):
     """custom_vmap'd (free, goal_cell) -> dist for a static ``max_rounds``."""
     max_rounds = int(max_rounds)
@@ -340,11 +345,7 @@ def _fast_distance_cv(max_rounds: int):
 
     @fd.def_vmap
     def fd_vmap(axis_size, in_batched, free, goal_cell):
-        free_b, goal_b = in_batched
-        if not free_b:
-            free = jnp.broadcast_to(free, (axis_size,) + free.shape)
-        if not goal_b:
-            goal_cell = jnp.broadcast_to(goal_cell, (axis_size,) + goal_cell.shape)
+        free, goal_cell = broadcast_unbatched(axis_size, in_batched, free, goal_cell)
         dist0 = jax.vmap(_goal_dist0)(free, goal_cell)
         return jax.lax.platform_dependent(free, dist0, cpu=functools.partial(_settle_chunked, max_rounds=max_rounds),
                                           default=functools.partial(_settle_batch, max_rounds=max_rounds)), True
