@@ -157,6 +157,29 @@ def make_rollout(env, params, n: int, steps: int):
     return jax.jit(rollout, donate_argnums=0)
 
 
+def time_calls(roll, state, key, repeats: int):
+    """One first call of ``roll`` (compile, if not yet, + run), then ``repeats`` timed calls, each
+    on the state the last one returned (donated). Returns (first call s, [timed call s], episodes
+    ended over all calls); raises if the observation checksum went non-finite."""
+    import jax
+    import jax.numpy as jnp
+
+    t0 = time.perf_counter()
+    state, acc, done = roll(state, key)
+    jax.block_until_ready((state, acc, done))
+    first = time.perf_counter() - t0
+    times, total_done = [], int(done.sum())
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        state, acc, done = roll(state, jax.random.PRNGKey(100 + i))
+        jax.block_until_ready((state, acc, done))
+        times.append(time.perf_counter() - t0)
+        total_done += int(done.sum())
+    if not bool(jnp.isfinite(acc).all()):
+        raise FloatingPointError("non-finite observation checksum")
+    return first, times, total_done
+
+
 def device_memory_limit():
     import jax
 
@@ -185,22 +208,7 @@ def measure(env, params, pool, n: int, steps: int, repeats: int, recompute_obs: 
     t_c = time.perf_counter()
     del lowered
 
-    t0 = time.perf_counter()
-    state, acc, done = roll(state, key)
-    jax.block_until_ready((state, acc, done))
-    first = time.perf_counter() - t0
-
-    times = []
-    total_done = int(done.sum())
-    for i in range(repeats):
-        k = jax.random.PRNGKey(100 + i)
-        t0 = time.perf_counter()
-        state, acc, done = roll(state, k)
-        jax.block_until_ready((state, acc, done))
-        times.append(time.perf_counter() - t0)
-        total_done += int(done.sum())
-    if not bool(jax.numpy.isfinite(acc).all()):
-        raise FloatingPointError("non-finite observation checksum")
+    first, times, total_done = time_calls(roll, state, key, repeats)
     best, med = min(times), statistics.median(times)
     return {
         "status": "ok", "n_envs": n, "steps_per_call": steps, "repeats": repeats,

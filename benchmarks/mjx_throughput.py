@@ -30,6 +30,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from env_throughput import fmt_rate, make_rollout, time_calls  # noqa: E402  (the same rollout and timing)
+
 CPU_N = (16, 64, 256)
 GPU_N = (256, 1024, 4096, 16384)
 
@@ -59,34 +61,6 @@ def parse_args(argv=None):
     return args
 
 
-def make_rollout(env, params, n: int, steps: int):
-    """``jit(rollout)(state, key) -> (state, checksum [N], episodes ended [N])`` (state donated)."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxnav.types import NUM_ACTIONS
-
-    def env_step(k, s):
-        ka, ks = jax.random.split(k)
-        a = jax.random.randint(ka, (), 0, NUM_ACTIONS)
-        obs, s, r, term, trunc, _ = env.step(ks, s, a, params)
-        return s, obs.sum() + r, (term | trunc).astype(jnp.int32)
-
-    vstep = jax.vmap(env_step)
-
-    def rollout(state, key):
-        def body(carry, k):
-            s, acc, done = carry
-            s, c, d = vstep(jax.random.split(k, n), s)
-            return (s, acc + c, done + d), None
-
-        init = (state, jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32))
-        (state, acc, done), _ = jax.lax.scan(body, init, jax.random.split(key, steps))
-        return state, acc, done
-
-    return jax.jit(rollout, donate_argnums=0)
-
-
 def draw_maps(env, params, n: int, seed: int = 0):
     import jax
 
@@ -107,7 +81,6 @@ def states_for(pool, n: int, env, params):
 
 def measure(env, params, pool, n: int, steps: int, repeats: int) -> dict:
     import jax
-    import jax.numpy as jnp
 
     state = states_for(pool, n, env, params)
     key = jax.random.PRNGKey(1)
@@ -116,27 +89,11 @@ def measure(env, params, pool, n: int, steps: int, repeats: int) -> dict:
     t_b = time.perf_counter()
     roll = lowered.compile()
     t_c = time.perf_counter()
-    t0 = time.perf_counter()
-    state, acc, done = roll(state, key)
-    jax.block_until_ready((state, acc, done))
-    first = time.perf_counter() - t0
-    times, total_done = [], int(done.sum())
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        state, acc, done = roll(state, jax.random.PRNGKey(100 + i))
-        jax.block_until_ready((state, acc, done))
-        times.append(time.perf_counter() - t0)
-        total_done += int(done.sum())
-    if not bool(jnp.isfinite(acc).all()):
-        raise FloatingPointError("non-finite observation checksum")
+    first, times, total_done = time_calls(roll, state, key, repeats)
     best, med = min(times), statistics.median(times)
     return {"status": "ok", "n_envs": n, "steps_per_call": steps, "repeats": repeats, "best_s": best,
             "median_s": med, "steps_per_s_best": n * steps / best, "steps_per_s_median": n * steps / med,
             "first_call_s": first, "lower_s": t_b - t_a, "compile_s": t_c - t_b, "episodes_ended": total_done}
-
-
-def fmt_rate(x: float) -> str:
-    return f"{x:,.0f}"
 
 
 def markdown_table(rows: list[dict]) -> str:
