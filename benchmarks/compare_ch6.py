@@ -89,9 +89,8 @@ def main(argv=None) -> int:
     import jax
     import numpy as np
 
-    import _machine
     import jaxnav
-    from jaxnav import evaluation, viewer
+    from jaxnav import evaluation
     from jaxnav.algos import dp, pso, thermal
 
     runs = dict(item.split("=", 1) for item in args.runs)
@@ -172,15 +171,15 @@ def main(argv=None) -> int:
                   f"SPL {res['spl']['mean']:.3f}, decide {decide_us:.2f} µs/robot-step, plan {plan_s * 1e3:.1f} ms/map "
                   f"({wall:.0f} s)", flush=True)
 
+        md = table(args, rows)
+        print(md)
         if not args.no_save:
-            save(args, rows, learners)
+            save(args, rows, learners, md)
     return 0
 
 
-def save(args, rows, learners):
-    """Table, bar chart and JSON of the rows so far (rewritten after each scenario)."""
-    import _machine
-    from jaxnav import viewer
+def table(args, rows) -> str:
+    """The markdown table of the rows so far."""
 
     def pct(x):
         return f"{100 * x['rate']:.1f} [{100 * x['ci95'][0]:.1f}, {100 * x['ci95'][1]:.1f}]"
@@ -194,21 +193,26 @@ def save(args, rows, learners):
                      f"{pct(r['timeout'])} | {r['spl']['mean']:.3f} | {r['path_length_successful']['mean']:.1f} | "
                      f"{r['energy_successful']['mean']:.1f} | {r['decision_us_per_robot_step']:.2f} | "
                      f"{1e3 * r['planning_s_per_map']:.1f} |")
-    md = "\n".join(lines)
-    print(md)
-    if True:
-        scen_done = list(dict.fromkeys(r["scenario"] for r in rows))
-        fig = os.path.join(_machine.RESULTS_DIR, f"{args.name}_{_machine.device_tag()}.png")
-        cats = list(dict.fromkeys(r["method"] for r in rows))
-        series = {f"{s} success": [next(r["success"]["rate"] for r in rows if r["method"] == c and r["scenario"] == s)
-                                   for c in cats] for s in scen_done}
-        series.update({f"{s} SPL": [next(r["spl"]["mean"] for r in rows if r["method"] == c and r["scenario"] == s)
-                                    for c in cats] for s in scen_done})
-        viewer.bar_chart_png(fig, cats, series, "rate / SPL", title="Chapter 6: learners vs planners, same held-out maps")
-        meta = {"command": "python benchmarks/compare_ch6.py " + shlex.join(args.argv),
-                "notes": f"Bar chart: {os.path.basename(fig)}. Learner checkpoints: "
-                         + "; ".join(f"{k}: {v[2]}" for k, v in learners.items())}
-        print(_machine.save_results(args.name, rows, meta, md + f"\n\n![chart]({os.path.basename(fig)})\n"))
+    return "\n".join(lines)
+
+
+def save(args, rows, learners, md: str):
+    """Table, bar chart and JSON of the rows so far (rewritten after each scenario)."""
+    import _machine
+    from jaxnav import viewer
+
+    scen_done = list(dict.fromkeys(r["scenario"] for r in rows))
+    fig = os.path.join(_machine.RESULTS_DIR, f"{args.name}_{_machine.device_tag()}.png")
+    cats = list(dict.fromkeys(r["method"] for r in rows))
+    series = {f"{s} success": [next(r["success"]["rate"] for r in rows if r["method"] == c and r["scenario"] == s)
+                               for c in cats] for s in scen_done}
+    series.update({f"{s} SPL": [next(r["spl"]["mean"] for r in rows if r["method"] == c and r["scenario"] == s)
+                                for c in cats] for s in scen_done})
+    viewer.bar_chart_png(fig, cats, series, "rate / SPL", title="Chapter 6: learners vs planners, same held-out maps")
+    meta = {"command": "python benchmarks/compare_ch6.py " + shlex.join(args.argv),
+            "notes": f"Bar chart: {os.path.basename(fig)}. Learner checkpoints: "
+                     + "; ".join(f"{k}: {v[2]}" for k, v in learners.items())}
+    print(_machine.save_results(args.name, rows, meta, md + f"\n\n![chart]({os.path.basename(fig)})\n"))
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import _machine  # noqa: E402
@@ -133,8 +132,9 @@ def main(argv=None):
              f"{summary['steps_to_target'] if reached else 'not reached'} |",
              f"| wall time to {args.target:.0%} (s, from start, compile included, eval excluded) | "
              f"{summary['wall_s_to_target_incl_compile'] if reached else 'not reached'} |",
-             f"| greedy success after {after500['episodes']} episodes in total ({after500['env_steps']} env steps) | "
-             f"{after500['greedy_success']:.3f} |",
+             (f"| greedy success after {after500['episodes']} episodes in total ({after500['env_steps']} env steps) | "
+              f"{after500['greedy_success']:.3f} |" if after500 else
+              "| greedy success after 500 episodes | no curve point (the run ended before its first one) |"),
              f"| training throughput (env steps/s incl. learning) | {summary['train_steps_per_s']:,.0f} |",
              f"| final held-out success ({final['n_episodes']} maps) | {final['success']['rate']:.3f} "
              f"[{final['success']['ci95'][0]:.3f}, {final['success']['ci95'][1]:.3f}] |",

@@ -111,7 +111,7 @@ def main(argv=None) -> int:
         if not args.no_env_only:
             env, params = algo.env, algo.env_params
             rs = jax.jit(algo.init)(jax.random.PRNGKey(0))
-            st, obs = rs.env_state, rs.obs
+            st = rs.env_state
 
             def env_scan(carry, steps=args.steps):
                 def body(c, k):
