@@ -19,6 +19,21 @@ from typing import Any
 
 RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
+def add_output_args(p, name: str, quick_help: str) -> None:
+    """The output flags the throughput benchmarks share: ``--quick`` (a smoke test, no files unless
+    ``--save``), ``--save``, ``--no-save``, ``--results-dir``, ``--name``. See ``wants_files``."""
+    p.add_argument("--quick", action="store_true", help=quick_help)
+    p.add_argument("--save", action="store_true", help="write result files even with --quick")
+    p.add_argument("--no-save", action="store_true", help="do not write result files")
+    p.add_argument("--results-dir", default=None, help="where to write results (default benchmarks/results)")
+    p.add_argument("--name", default=name, help="result file stem")
+
+
+def wants_files(args) -> bool:
+    """Whether a run parsed with ``add_output_args`` writes result files."""
+    return (not args.quick or args.save) and not args.no_save
+
+
 _VENDOR_WORDS = {"nvidia", "tesla", "geforce", "quadro", "amd", "radeon", "instinct", "intel"}
 
 

@@ -31,6 +31,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from _machine import add_output_args, wants_files  # noqa: E402
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description="Value / policy iteration maps/s on thesis-250 maps.",
@@ -48,11 +50,7 @@ def parse_args(argv=None):
     p.add_argument("--planner-maps", type=int, default=200,
                    help="held-out maps the VI planner drives on (one way and round trip; 0 = skip)")
     p.add_argument("--seed", type=int, default=0, help="seed of the maps")
-    p.add_argument("--quick", action="store_true", help="smoke test: batches 1 8, 1 repeat, no PI, no files")
-    p.add_argument("--save", action="store_true", help="write result files even with --quick")
-    p.add_argument("--no-save", action="store_true", help="do not write result files")
-    p.add_argument("--results-dir", default=None, help="where to write results (default benchmarks/results)")
-    p.add_argument("--name", default="dp_throughput", help="result file stem")
+    add_output_args(p, "dp_throughput", "smoke test: batches 1 8, 1 repeat, no PI, no files")
     args = p.parse_args(argv)
     if args.quick:
         args.batch_sizes = [b for b in args.batch_sizes if b <= 8] or [1, 8]
@@ -203,7 +201,7 @@ def main(argv=None):
                   f"{100 * r['collision']['rate']:.1f}%, SPL {r['spl']['mean']:.3f} "
                   f"[{r['spl']['ci95'][0]:.3f}, {r['spl']['ci95'][1]:.3f}] ({r['wall_time_s']:.0f} s incl. compile)"
                   for k, r in planner.items()]
-        if not ((not args.quick or args.save) and not args.no_save):
+        if not wants_files(args):
             return table, None
         meta = {
             "command": "python benchmarks/dp_throughput.py " + " ".join(

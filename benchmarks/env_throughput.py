@@ -34,6 +34,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from _machine import add_output_args, wants_files  # noqa: E402
+
 CPU_TARGET = 1_000_000  # steps/s, thesis-250 at N=4096, 2-core CPU
 CPU_TARGET_N = 4096
 GPU_TARGET = 200_000_000  # steps/s, best N, one H100
@@ -55,12 +57,7 @@ def parse_args(argv=None):
     p.add_argument("--reset-chunk", type=int, default=4096, help="envs per jitted reset call when drawing maps")
     p.add_argument("--mem-fraction", type=float, default=0.9,
                    help="skip N whose estimated footprint (2 x state) exceeds this fraction of device memory")
-    p.add_argument("--quick", action="store_true",
-                   help="smoke test: N 1 64 1024, 20 steps, 1 repeat, no result files (unless --save)")
-    p.add_argument("--save", action="store_true", help="write result files even with --quick")
-    p.add_argument("--no-save", action="store_true", help="do not write result files")
-    p.add_argument("--results-dir", default=None, help="where to write results (default benchmarks/results)")
-    p.add_argument("--name", default="env_throughput", help="result file stem")
+    add_output_args(p, "env_throughput", "smoke test: N 1 64 1024, 20 steps, 1 repeat, no result files (unless --save)")
     p.add_argument("--cpu-devices", type=int, default=1,
                    help="split the CPU into this many XLA devices and shard the env batch over them "
                         "(XLA runs one program per device on its own thread: the way to use every core)")
@@ -298,7 +295,7 @@ def main(argv=None):
           flush=True)
     mem_limit = device_memory_limit()
 
-    save = (not args.quick or args.save) and not args.no_save
+    save = wants_files(args)
     load_start = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
     command = "python benchmarks/env_throughput.py " + " ".join(
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))

@@ -30,6 +30,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from _machine import add_output_args, wants_files  # noqa: E402
+
 from env_throughput import fmt_rate, make_rollout, time_calls  # noqa: E402  (the same rollout and timing)
 
 CPU_N = (16, 64, 256)
@@ -49,11 +51,7 @@ def parse_args(argv=None):
     p.add_argument("--substeps", type=int, default=None, help="MJX physics substeps per action (default: MjxPhysics's)")
     p.add_argument("--contact-slots", type=int, default=None,
                    help="MJX contact slots (0 = every box collides; default: MjxPhysics's)")
-    p.add_argument("--quick", action="store_true", help="smoke test: N 4 16, 5 steps, 1 repeat, no files (unless --save)")
-    p.add_argument("--save", action="store_true", help="write result files even with --quick")
-    p.add_argument("--no-save", action="store_true", help="do not write result files")
-    p.add_argument("--results-dir", default=None, help="where to write results (default benchmarks/results)")
-    p.add_argument("--name", default="mjx_throughput", help="result file stem")
+    add_output_args(p, "mjx_throughput", "smoke test: N 4 16, 5 steps, 1 repeat, no files (unless --save)")
     args = p.parse_args(argv)
     if args.quick:
         args.n_envs = args.n_envs or [4, 16]
@@ -142,7 +140,7 @@ def main(argv=None):
     reset_s = time.perf_counter() - t0
     print(f"drew {max(n_list)} maps in {reset_s:.1f} s (raycast reset, incl. compile)", flush=True)
 
-    save = (not args.quick or args.save) and not args.no_save
+    save = wants_files(args)
     load_start = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
     command = "python benchmarks/mjx_throughput.py " + " ".join(
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))

@@ -65,6 +65,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from _machine import add_output_args, wants_files  # noqa: E402
+
 TARGET = 5.0  # jaxnav >= 5x JaxNav's steps/s at equal beams and N (issue 6)
 PKGS = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "jaxmarl", "gymnax", "rejax", "distrax", "jaxnav")
 TINY_SCENE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scenes", "tiny.txt")
@@ -86,11 +88,7 @@ def parse_args(argv=None):
     p.add_argument("--skip-env", action="store_true")
     p.add_argument("--skip-train", action="store_true")
     p.add_argument("--no-jaxmarl-step", action="store_true", help="skip the 'JaxNav step' (new map every step) variant")
-    p.add_argument("--quick", action="store_true", help="smoke test: N=64, 2 rounds, training N=256, no files")
-    p.add_argument("--save", action="store_true", help="write result files even with --quick")
-    p.add_argument("--no-save", action="store_true")
-    p.add_argument("--name", default="peers")
-    p.add_argument("--results-dir", default=None)
+    add_output_args(p, "peers", "smoke test: N=64, 2 rounds, training N=256, no files")
     a = p.parse_args(argv)
     if a.quick:
         a.n_envs, a.repeats, a.min_time, a.train_n_envs, a.train_steps = [64], 2, 0.05, [256], 10
@@ -370,7 +368,7 @@ def main(argv=None):
 
     vers = versions()
     print(f"backend={jax.default_backend()} device={jax.devices()[0].device_kind}  versions={vers}", flush=True)
-    save = (not args.quick or args.save) and not args.no_save
+    save = wants_files(args)
     command = "python benchmarks/peers.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     load_start = [round(x, 2) for x in os.getloadavg()]
     groups, ratios = [], []
