@@ -216,6 +216,10 @@ def merge(args, argv) -> int:
     budget = [(p.get("seeds"), p.get("n_envs"), p.get("num_updates"), p.get("maps"), p.get("env")) for p in parts]
     if len(set(budget)) != 1:
         raise SystemExit(f"--merge: the files differ in (seeds, n_envs, num_updates, maps, env): {budget}")
+    names = [r["variant"] for p in parts for r in p["rows"]]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise SystemExit(f"--merge: variants {twice} stand in more than one file; merge runs over disjoint --only sets")
     by_name = {r["variant"]: r for p in parts for r in p["rows"]}
     rows = [by_name[v] for v in VARIANTS if v in by_name]
     args.seeds, args.n_envs, args.num_updates, args.maps, args.env = budget[0]

@@ -19,13 +19,15 @@ for s in "${steps[@]}"; do
     learn) run 120 python3 benchmarks/nnql_learning.py ;;
     dp) [ -f benchmarks/dp_throughput.py ] && run 90 python3 benchmarks/dp_throughput.py --batch-sizes 1 32 128 512 ;;
     ablate) run 180 python3 benchmarks/ablations.py --quick ;;
-    ablate_full)  # the 12 variants as 4 processes side by side (compile, ~22 s a variant, is most of it), then one table
-      for part in "baseline epsilon_greedy online_updates" "no_safe_rule thesis_reward obs16" "actions5 hidden8 relu" \
-                  "target_network double_q noise"; do
-        set -- $part; XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 run 240 python3 benchmarks/ablations.py --only "$@" \
-          --name "abl_$1" > "/tmp/abl_$1.log" &
-      done; wait; cat /tmp/abl_*.log
-      run 60 python3 benchmarks/ablations.py --merge benchmarks/results/abl_*_$(python3 -c 'import sys; sys.path.insert(0, "benchmarks"); import _machine; print(_machine.device_tag())').json --name ablations ;;
+    ablate_full)  # the 12 variants as 4 processes side by side (compile, ~22 s a variant, is most of it), then one
+      # table from exactly these 4 parts (abl_p1..abl_p4, overwritten on each run)
+      tag=$(python3 -c 'import sys; sys.path.insert(0, "benchmarks"); import _machine; print(_machine.device_tag())')
+      i=0; for part in "baseline epsilon_greedy online_updates" "no_safe_rule thesis_reward obs16" \
+                       "actions5 hidden8 relu" "target_network double_q noise"; do
+        i=$((i + 1)); XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 run 240 python3 benchmarks/ablations.py --only $part \
+          --name "abl_p$i" > "/tmp/abl_p$i.log" &
+      done; wait; cat /tmp/abl_p?.log
+      run 60 python3 benchmarks/ablations.py --merge benchmarks/results/abl_p{1,2,3,4}_"$tag".json --name ablations ;;
     mjx) [ -f benchmarks/mjx_throughput.py ] && run 120 python3 benchmarks/mjx_throughput.py ;;
     compare) [ -f benchmarks/compare_ch6.py ] && run 240 python3 benchmarks/compare_ch6.py ;;
     *) echo "unknown step $s" ;;
