@@ -16,7 +16,6 @@ def checker(obj: Any, prefix: str = "") -> Callable[[bool, str, str], None]:
     """``need(ok, field, allowed)`` bound to ``obj``: it reports ``{prefix}{field}=<obj.field>``."""
 
     def need(ok: bool, field: str, allowed: str) -> None:
-        if not ok:
-            require(False, f"{prefix}{field}", getattr(obj, field), allowed)
+        require(ok, f"{prefix}{field}", getattr(obj, field), allowed)
 
     return need

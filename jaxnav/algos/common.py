@@ -26,8 +26,7 @@ METRIC_KEYS = ("episodes", "successes", "collisions", "timeouts", "return_sum", 
 
 def need(config, ok: bool, field: str, allowed: str) -> None:
     """Raise ``ValueError("--field=value: allowed values are ...")`` unless ``ok``."""
-    if not ok:
-        require(False, f"--{field.replace('_', '-')}", getattr(config, field), allowed)
+    require(ok, f"--{field.replace('_', '-')}", getattr(config, field), allowed)
 
 
 @dataclass(frozen=True)
