@@ -91,8 +91,9 @@ def main(argv=None) -> int:
     import numpy as np
 
     from jaxnav import evaluation
-    from jaxnav.algos.common import run_chunks
-    from jaxnav.algos.nnql import NNQL, train_py_defaults
+    from jaxnav.learners.common import run_chunks
+    from jaxnav.learners.nnql import train_py_defaults
+    from jaxnav.run.build import make_learner
 
     keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
     rows, curves = [], {}
@@ -103,7 +104,7 @@ def main(argv=None) -> int:
         refresh = max(1, args.num_updates * 2 // 5)  # two map redraws, as train.py's 1000 of 2500
         cfg = train_py_defaults(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates,
                                 maps_refresh_every=refresh, **over)
-        algo = NNQL(cfg, env_over)
+        algo = make_learner("nnql", cfg, env_over)
         env, params = algo.env, algo.env_params
 
         def train(key, algo=algo, cfg=cfg):

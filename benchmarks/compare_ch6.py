@@ -91,7 +91,7 @@ def main(argv=None) -> int:
 
     import jaxnav
     from jaxnav import evaluation
-    from jaxnav.algos import dp, pso, thermal
+    from jaxnav.planners import follower, pso, reactive, vi_planner
 
     runs = dict(item.split("=", 1) for item in args.runs)
     bad = sorted(set(runs) - set(LEARNERS))
@@ -115,7 +115,7 @@ def main(argv=None) -> int:
             batches.append((k, obs, st, np.asarray(lopt_fn(st.map))))
         print(f"[{scen}] {args.maps} maps and their value-iteration optimum in {time.time() - t0:.1f} s", flush=True)
         l_opt = np.concatenate([b[3] for b in batches])
-        planner = dp.VIPlanner(env, params)
+        planner = vi_planner.VIPlanner(env, params)
 
         def method(name):
             """(make_policy(keys, state) -> policy, plan(keys, state) -> anything, is_planner)."""
@@ -128,7 +128,7 @@ def main(argv=None) -> int:
                 pk = lambda k: jax.vmap(lambda kk: jax.random.fold_in(kk, 7))(k)
                 return ((lambda k, s: pso.make_policy(pk(k), s, params)[0]),
                         (lambda k, s: pso.plan_batch(pk(k), s.map, params)))
-            return (lambda k, s: thermal.make_policy(params)), None
+            return (lambda k, s: reactive.make_policy(params)), None
 
         for name in args.methods:
             make_policy, plan = method(name)
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
                 plan_s = best_time(plan_fn, k, st, repeats=1) / n
                 pl = plan_fn(k, st)
                 act_fn = jax.jit(lambda obs, st, pl: (planner.policy(pl)(obs, st) if name == "value_iteration"
-                                                      else pso.follower_policy(pl[0], params)(obs, st)))
+                                                      else follower.follower_policy(pl[0], params)(obs, st)))
                 decide_us = 1e6 * best_time(act_fn, obs, st, pl) / n
             else:
                 pol = jax.jit(lambda k, obs, st: make_policy(k, st)(obs, st))

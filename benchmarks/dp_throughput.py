@@ -1,4 +1,4 @@
-"""Value iteration throughput: thesis-250 maps solved to convergence per second (``jaxnav.algos.dp``).
+"""Value iteration throughput: thesis-250 maps solved to convergence per second (``jaxnav.planners.dp``).
 
 For each batch size B in ``--batch-sizes``, one timed call is ``jax.jit(jax.vmap(value_iteration))``
 on B different thesis-250 maps (250 × 250 cells, drawn by ``jaxnav.make("thesis-250")`` resets;
@@ -7,11 +7,11 @@ until every map has converged (``tol = 0``: the exact float32 fixpoint) — the 
 ``evaluation.optimal_length`` does for SPL. B = 1 calls the unbatched function. Reported per row:
 maps/s (best and median of ``--repeats`` timed calls), the first call (compile + run) and, timed
 apart on a fresh copy, ``lower`` and XLA ``compile``; sweeps per map (mean and max) and the
-fraction converged. For reference the same batches run through ``connectivity.fast_distance``
+fraction converged. For reference the same batches run through ``grid.fast_distance``
 (Gauss–Seidel raster sweeps, exact too); one row of value iteration with slip (``--slip``) and
 one of policy iteration (``--pi-batch`` maps) follow. Every VI row is checked against
 ``fast_distance`` (L* at the start cell, |diff| < 1e-3 m). Last, the VI planner
-(``dp.VIPlanner``, the oracle) drives the robot on ``--planner-maps`` held-out maps (one way and
+(``vi_planner.VIPlanner``, the oracle) drives the robot on ``--planner-maps`` held-out maps (one way and
 round trip, ``evaluation.rollout``): its success rate and SPL go into the notes of the result.
 
 Needs only jax, flax and numpy (and jaxnav); runs unchanged on a GPU.
@@ -71,12 +71,14 @@ def draw_grids(profile: str, n: int, seed: int):
 
     import jaxnav
     from jaxnav import evaluation
-    from jaxnav.algos import dp
+    from jaxnav.grid import planning_grid
+    from jaxnav.planners import dp
+    from jaxnav.planners.vi_planner import VIPlanner
 
     env, params = jaxnav.make(profile)
     keys = evaluation.heldout_keys(seed, n)
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-    grid = jax.jit(jax.vmap(lambda m: dp.planning_grid(m, params.resolution, params.robot_radius)))
+    grid = jax.jit(jax.vmap(lambda m: planning_grid(m, params.resolution, params.robot_radius)))
     free, goal, start = [], [], []
     chunk = 256
     for i in range(0, n, chunk):
@@ -94,12 +96,12 @@ def planner_eval(profile: str, n: int, seed: int, round_trip: bool) -> dict:
 
     import jaxnav
     from jaxnav import evaluation
-    from jaxnav.algos import dp
+    from jaxnav.planners import dp
 
     env, params = jaxnav.make(profile)
     if round_trip:
         params = params.replace(round_trip=True, max_steps=2 * params.max_steps)
-    planner = dp.VIPlanner(env, params)
+    planner = VIPlanner(env, params)
 
     @jax.jit
     def run(keys):
@@ -148,8 +150,8 @@ def main(argv=None):
     import numpy as np
 
     from _machine import describe, save_results
-    from jaxnav.algos import dp
-    from jaxnav.generators.connectivity import fast_distance
+    from jaxnav.planners import dp
+    from jaxnav.grid import fast_distance
 
     load_start = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
     backend = jax.default_backend()
@@ -213,7 +215,7 @@ def main(argv=None):
                 "of the repeats); 'first call' = compile + run; 'lower'/'compile' = `jit(...).lower(...)` and "
                 "`.compile()` of a fresh copy, timed apart. Sweeps = Bellman backups of the whole grid per map "
                 "(value iteration: Jacobi sweeps of eq. 4.29; policy iteration: evaluation sweeps of eq. 4.26). "
-                "fast_distance = `connectivity.fast_distance` (Gauss–Seidel raster sweeps + exact in-row "
+                "fast_distance = `grid.fast_distance` (Gauss–Seidel raster sweeps + exact in-row "
                 "transforms, same graph and costs), for reference. Maps: thesis-250 resets "
                 f"(`evaluation.heldout_keys({args.seed}, n)`), B uses the first B. Load average at the start: "
                 f"{load_start} (other work on a small CPU lowers every number; compare rows of one run).",

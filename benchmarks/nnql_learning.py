@@ -26,7 +26,8 @@ import numpy as np  # noqa: E402
 
 import _machine  # noqa: E402
 from jaxnav import evaluation  # noqa: E402
-from jaxnav.algos.nnql import NNQL, NNQLConfig, train_py_defaults  # noqa: E402
+from jaxnav.learners.nnql import NNQLConfig, train_py_defaults  # noqa: E402
+from jaxnav.run.build import make_learner  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -57,7 +58,7 @@ def main(argv=None):
         cur = getattr(NNQLConfig(), k)
         extra[k] = (v.lower() in ("1", "true", "yes")) if isinstance(cur, bool) else type(cur)(v)
     cfg = train_py_defaults(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates, **extra)
-    algo = NNQL(cfg)
+    algo = make_learner("nnql", cfg)
     env, params = algo.env, algo.env_params
 
     def greedy_eval(p, keys):

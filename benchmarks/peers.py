@@ -231,10 +231,11 @@ def jaxmarl_env_contender(beams: int, n: int, steps: int, restart: bool) -> Cont
 def nnql_contender(n: int, steps: int) -> Contender:
     import jax
 
-    from jaxnav.algos.nnql import NNQL, train_py_defaults
+    from jaxnav.learners.nnql import train_py_defaults
+    from jaxnav.run.build import make_learner
 
     cfg = train_py_defaults(n_envs=n, num_updates=10 ** 6)
-    algo = NNQL(cfg)
+    algo = make_learner("nnql", cfg)
     rs = jax.jit(algo.init)(jax.random.PRNGKey(0))
     # One call = ``steps`` update steps (each: one env step of all N robots + SGD); the state is
     # returned (the metrics are dropped, as the rejax chunk returns only its train state).

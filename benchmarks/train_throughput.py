@@ -66,7 +66,8 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     import _machine
-    from jaxnav.algos.nnql import NNQL, train_py_defaults
+    from jaxnav.learners.nnql import train_py_defaults
+    from jaxnav.run.build import make_learner
     from jaxnav.run.trainer import Layout
 
     variants = [parse_variant(v) for v in (args.variant or ["default:"])]
@@ -88,7 +89,7 @@ def main(argv=None) -> int:
     for n in args.n_envs:
         for (vname, over), n_dev in [(v, d) for v in variants for d in args.devices]:
             cfg = train_py_defaults(n_envs=n, num_updates=10 ** 6, **over)
-            algo = NNQL(cfg)
+            algo = make_learner("nnql", cfg)
             layout = Layout(algo, n_dev)
             rs = layout.init(jax.random.PRNGKey(0))
             if n_dev == 1:

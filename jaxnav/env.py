@@ -104,7 +104,7 @@ class NavEnv:
             z = jnp.zeros((0,), jnp.float32)
             return Discs(pos=jnp.zeros((0, 2)), vel=jnp.zeros((0, 2)), radius=z, active=jnp.zeros((0,), bool))
         k_pos, k_dir = jax.random.split(key)
-        size = sensors.map_size(m, params.resolution)
+        size = m.size(params.resolution)
         r = params.disc_radius
         cand = jax.random.uniform(k_pos, (n, 8, 2), minval=r, maxval=size - r)
         dummy = Discs(pos=jnp.zeros((0, 2)), vel=jnp.zeros((0, 2)), radius=jnp.zeros((0,)), active=jnp.zeros((0,), bool))

@@ -1,12 +1,11 @@
 """Evaluation of any policy on a seeded held-out map set (SPEC §3).
 
 Per episode: success, collision, timeout, path length, SPL (success × L* / max(L, L*)), steps
-and energy (distance + robot radius × |turning|). The optimal length L* is value iteration's
-optimal cost-to-go (``algos.dp.value_iteration``, thesis Alg. 4.2, no slip) from the start cell
-to the goal cell on the grid MDP of the map: 8-connected moves without corner cutting on the grid
-with obstacles grown by the robot radius (``dp.planning_grid``). It equals the Bellman–Ford
-``connectivity.bfs_distance`` bit for bit; ``connectivity.fast_distance`` (Gauss–Seidel raster
-sweeps, 3-5x faster on the CPU) stays as the cross-check in the tests.
+and energy (distance + robot radius × |turning|). The optimal length L* is the shortest path from
+the start cell to the goal cell of the map's planning grid (``grid.shortest_path_length``:
+8-connected moves without corner cutting, obstacles grown by the robot radius), computed by
+``grid.fast_distance``; it equals value iteration's optimal cost-to-go (thesis Alg. 4.2, no
+slip) and the Bellman–Ford ``grid.bfs_distance`` bit for bit (tests/test_dp.py).
 Held-out maps come from their own key stream (``heldout_keys``), apart from training's.
 """
 from __future__ import annotations
@@ -18,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.algos import dp
+from jaxnav import grid
 
 HELDOUT_STREAM = 0x4E41565F  # "NAV_": training keys never fold this in
 
@@ -29,11 +28,9 @@ def heldout_keys(seed: int, n: int) -> jax.Array:
 
 
 def optimal_length(m, resolution: float, robot_radius: float, target=None) -> jax.Array:
-    """L* (m) from the map's start to ``target`` (default: its goal) by value iteration (no slip);
-    ``inf`` if unreachable. vmap over maps (batched maps run batch-last, see ``algos.dp``)."""
-    free, t, s = dp.planning_grid(m, resolution, robot_radius, target)
-    v, _, _ = dp.value_iteration(free, t, dp.DPConfig(), resolution)
-    return v[s[0], s[1]]
+    """L* (m) that SPL divides by: ``grid.shortest_path_length`` (8-connected, no corner cutting, on
+    the planning grid); ``inf`` if unreachable. vmap over maps."""
+    return grid.shortest_path_length(m, resolution, robot_radius, target)
 
 
 def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0):

@@ -25,20 +25,31 @@ def unit(angles: jax.Array) -> jax.Array:
     return jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
 
 
+def slab(o: jax.Array, ix: jax.Array, iy: jax.Array, x0, y0, x1, y1) -> tuple[jax.Array, jax.Array]:
+    """The one slab test: entry/exit parameters t of the lines ``o + t d`` through the boxes
+    [x0, x1] × [y0, y1] (broadcast against each other), given ``ix, iy = _safe_inv(d)``.
+
+    A coordinate with d = 0 gives ±huge values on both ends inside its slab and the same sign
+    outside, so axis-parallel lines stay exact. The line meets a box where ``t_in <= t_out``.
+    """
+    ax, bx = (x0 - o[0]) * ix, (x1 - o[0]) * ix
+    ay, by = (y0 - o[1]) * iy, (y1 - o[1]) * iy
+    t_in = jnp.maximum(jnp.minimum(ax, bx), jnp.minimum(ay, by))
+    t_out = jnp.minimum(jnp.maximum(ax, bx), jnp.maximum(ay, by))
+    return t_in, t_out
+
+
 def ray_boxes(o: jax.Array, d: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
-    """Entry distance of each ray into each axis-aligned box (slab method).
+    """Entry distance of each ray into each axis-aligned box (``slab``).
 
     Args: o [2], d [n, 2] unit directions, boxes [4, K] rows (x0, y0, x1, y1), valid [K].
     Returns t [n, K]: 0 when ``o`` is inside the box, ``INF`` when the ray misses.
-    Boxes are stored structure-of-arrays so K is the innermost axis: on the CPU this
-    vectorizes ~6x better than a trailing axis of 2 or 4.
+    Boxes are stored structure-of-arrays so K is the innermost axis, which XLA's CPU backend
+    vectorizes far better than a trailing axis of 2 or 4 (docs/DESIGN.md "World").
     """
     inv = _safe_inv(d)
-    ix, iy = inv[:, 0:1], inv[:, 1:2]  # [n, 1]
-    ax, bx = (boxes[0] - o[0]) * ix, (boxes[2] - o[0]) * ix  # [n, K]
-    ay, by = (boxes[1] - o[1]) * iy, (boxes[3] - o[1]) * iy
-    t_enter = jnp.maximum(jnp.maximum(jnp.minimum(ax, bx), jnp.minimum(ay, by)), 0.0)
-    t_exit = jnp.minimum(jnp.maximum(ax, bx), jnp.maximum(ay, by))
+    t_in, t_exit = slab(o, inv[:, 0:1], inv[:, 1:2], boxes[0], boxes[1], boxes[2], boxes[3])  # [n, K]
+    t_enter = jnp.maximum(t_in, 0.0)
     return jnp.where((t_exit >= t_enter) & valid, t_enter, INF)
 
 
@@ -136,11 +147,35 @@ def ray_grid(grid: jax.Array, resolution: float, o: jax.Array, d: jax.Array, n_c
     return hit_t, hit_l
 
 
-def segment_boxes_hit(a: jax.Array, b: jax.Array, boxes: jax.Array, valid: jax.Array, inflate: float = 0.0) -> jax.Array:
-    """Whether segment a->b [2] touches each box [4, K] grown by ``inflate`` (exact slab clip) -> [K] bool."""
-    seg = b - a
-    length = jnp.linalg.norm(seg)
-    d = seg / jnp.maximum(length, 1e-12)
-    grown = boxes + jnp.array([-inflate, -inflate, inflate, inflate])[:, None]
-    t = ray_boxes(a, d[None, :], grown, valid)[0]
-    return t <= length
+def point_segment_distance(p: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    """Distance from points ``p`` [..., 2] to the segment a→b ([2] each)."""
+    ab = b - a
+    t = jnp.clip(jnp.sum((p - a) * ab, axis=-1) / jnp.maximum(jnp.sum(ab * ab), 1e-12), 0.0, 1.0)
+    q = a + t[..., None] * ab
+    return jnp.linalg.norm(p - q, axis=-1)
+
+
+def swept_disc_boxes(a: jax.Array, b: jax.Array, boxes: jax.Array, valid: jax.Array, radius) -> tuple[jax.Array, jax.Array]:
+    """Exact disc-swept segment vs boxes: which boxes [4, K] lie within ``radius`` of segment a→b.
+
+    A segment is within ρ of a box iff it meets the box's Minkowski sum with a disc of radius
+    ρ: the box grown by ρ in x only, or grown by ρ in y only (``slab`` clips), or a disc of
+    radius ρ around one of its 4 corners. With the map's boxes (every edge on a cell edge) this
+    is the exact test against every occupied cell the swept disc touches; ρ = 0 is the plain
+    segment–box test. Returns (hit [K] bool, length of the segment inside the box grown by ρ on
+    all sides [K], m; 0 where no hit).
+    """
+    d = b - a
+    inv = _safe_inv(d)
+    ix, iy = inv[0], inv[1]
+    x0, y0, x1, y1 = boxes[0], boxes[1], boxes[2], boxes[3]
+    tx_in, tx_out = slab(a, ix, iy, x0 - radius, y0, x1 + radius, y1)
+    ty_in, ty_out = slab(a, ix, iy, x0, y0 - radius, x1, y1 + radius)
+    meets = lambda t_in, t_out: (jnp.maximum(t_in, 0.0) <= jnp.minimum(t_out, 1.0))
+    corners = jnp.stack([jnp.stack([x0, y0], -1), jnp.stack([x1, y0], -1),
+                         jnp.stack([x0, y1], -1), jnp.stack([x1, y1], -1)])  # [4, K, 2]
+    near_corner = jnp.any(point_segment_distance(corners, a, b) <= radius, axis=0)
+    hit = (meets(tx_in, tx_out) | meets(ty_in, ty_out) | near_corner) & valid
+    tg_in, tg_out = slab(a, ix, iy, x0 - radius, y0 - radius, x1 + radius, y1 + radius)
+    inside = jnp.maximum(jnp.minimum(tg_out, 1.0) - jnp.maximum(tg_in, 0.0), 0.0) * jnp.linalg.norm(d)
+    return hit, jnp.where(hit, inside, 0.0)

@@ -12,34 +12,34 @@ from typing import Callable
 from jaxnav.env import NavEnv
 from jaxnav.generators.lattice import Lattice
 from jaxnav.generators.random_obstacles import RandomObstacles
-from jaxnav.types import EnvParams
+from jaxnav.checks import fail_unless
+from jaxnav.types import BACKENDS, EnvParams
 
-THESIS_PARAMS = EnvParams(resolution=1.0, robot_radius=0.5, step_length=1.0, max_range=6.0, d_col=0.05,
-                          d_cozy=2.0, d_warn=1.0, d_win=2.0, max_steps=1000)
+THESIS = EnvParams()  # the thesis's own values (Table 5.2 scaled to the 250 m maps; types.EnvParams)
 
 
 def _thesis(**kw):
-    return RandomObstacles(), THESIS_PARAMS, 0
+    return RandomObstacles(), THESIS, 0
 
 
 def _thesis_dynamic(**kw):
-    return RandomObstacles(), THESIS_PARAMS.replace(disc_speed=0.3, disc_radius=1.5), 8
+    return RandomObstacles(), THESIS.replace(disc_speed=0.3, disc_radius=1.5), 8
 
 
 def _halls(**kw):
     gen = Lattice(mode="halls", nx=4, ny=4, cell=30, wall=2, door=5, extra_door=0.2, n_objects=12)
-    return gen, THESIS_PARAMS.replace(max_steps=1200), 0
+    return gen, THESIS.replace(max_steps=1200), 0
 
 
 def _maze(**kw):
     gen = Lattice(mode="maze", nx=8, ny=8, cell=8, wall=2)
-    return gen, THESIS_PARAMS.replace(max_range=6.0, d_cozy=1.5, d_warn=0.75, max_steps=1000), 0
+    return gen, THESIS.replace(max_range=6.0, d_cozy=1.5, d_warn=0.75, max_steps=1000), 0
 
 
 def _small(**kw):
     gen = RandomObstacles(width=32, height=32, n_min=3, n_max=8, size_min=2, size_max=6, start=(3.0, 3.0),
                           goal=(29.0, 29.0), clear_radius=3.0, coarsen=1)
-    return gen, THESIS_PARAMS.replace(max_range=4.0, d_cozy=1.5, d_win=1.5, max_steps=150), 0
+    return gen, THESIS.replace(max_range=4.0, d_cozy=1.5, d_win=1.5, max_steps=150), 0
 
 
 def _robotino(**kw):
@@ -60,14 +60,13 @@ PROFILES: dict[str, Callable] = {
     "small": _small,
     "robotino": _robotino,
 }
-BACKENDS = ("raycast", "mjx")
 
 
 def _scene(path: str):
     from jaxnav.generators.scene_file import FixedScene, load_scene
 
     scene = load_scene(path)
-    params = THESIS_PARAMS.replace(resolution=scene.resolution, **scene.params)
+    params = THESIS.replace(resolution=scene.resolution, **scene.params)
     return FixedScene(scene), params, 0
 
 
@@ -114,9 +113,7 @@ def make(name: str, backend: str = "raycast", raycast: str = "boxes", n_discs: i
 
 def validate_params(p: EnvParams) -> None:
     """Refuse parameter sets the world cannot honour, naming the field and the allowed range."""
-    def need(ok, msg):
-        if not ok:
-            raise ValueError(msg)
+    need = fail_unless
     need(p.resolution > 0, f"resolution={p.resolution}: must be > 0")
     need(p.robot_radius > 0, f"robot_radius={p.robot_radius}: must be > 0")
     need(0 < p.step_length <= 2 * p.robot_radius + p.resolution,

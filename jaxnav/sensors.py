@@ -54,19 +54,13 @@ def ray_directions(theta: jax.Array, num_rays: int = NUM_RAYS, fov_deg: float = 
 IR_A, IR_B = 0.4, 0.02  # in robotino mode ``sensor_noise`` is the std in volts
 
 
-def map_size(m: Map, resolution) -> jax.Array:
-    """Map extent [2] = (W, H) in metres."""
-    h, w = m.grid.shape[-2:]
-    return jnp.array([w, h], jnp.float32) * resolution
-
-
 def cast(o: jax.Array, d: jax.Array, m: Map, discs: Discs, params: EnvParams, grid_dda: int = 0):
     """Exact centre-to-hit distance [n] and hit label [n] of rays from ``o`` along ``d`` [n, 2].
 
     ``grid_dda > 0`` traverses the grid cell by cell (Amanatides–Woo, that many cells per ray)
     instead of the analytic box test; both are exact and agree (tests/test_geometry.py).
     """
-    size = map_size(m, params.resolution)
+    size = m.size(params.resolution)
     t_border = geometry.ray_border(o, d, size)
     if grid_dda:
         t_map, l_map = jax.vmap(lambda di: geometry.ray_grid(m.grid, params.resolution, o, di, grid_dda))(d)
@@ -138,3 +132,13 @@ def finish_readings(key: jax.Array, rim: jax.Array, lab: jax.Array, params: EnvP
         dist = jnp.clip(dist, 0.0, params.max_range)
     dist = jnp.maximum(dist, params.min_range)
     return dist, lab
+
+
+def require_thesis_rays(params: EnvParams, who: str) -> None:
+    """The one ray-layout guard: code that reads rays by index or assumes a fixed observation
+    size (the control laws, the tabular/linear features, NNQL's 20 inputs) needs the thesis
+    layout, 9 rays 40° apart over 360°."""
+    n, fov = getattr(params, "num_rays", NUM_RAYS), getattr(params, "ray_fov_deg", 360.0)
+    if n != NUM_RAYS or fov != 360.0:
+        raise ValueError(f"{who} needs the thesis ray layout: EnvParams.num_rays={n!r} (allowed: {NUM_RAYS}), "
+                         f"ray_fov_deg={fov!r} (allowed: 360.0)")

@@ -25,9 +25,13 @@ ACTION_NAMES = ("F", "L30", "L45", "L60", "R30", "R45", "R60", "B")
 ACTION_TURNS_DEG = (0.0, 30.0, 45.0, 60.0, -30.0, -45.0, -60.0, 0.0)
 ACTION_STEP_SIGN = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, -1.0)
 NUM_ACTIONS = 8
+ACTION_B = ACTION_NAMES.index("B")  # 7: the only backward step
+FORWARD_ACTIONS = ACTION_B  # actions 0..6 move forward
 
 NUM_RAYS = 9
 RAY_SPACING_DEG = 40.0
+RAY_OFFSETS_DEG = tuple(i * RAY_SPACING_DEG for i in range(NUM_RAYS))  # ray i: 40°·i counter-clockwise of the heading
+BACKENDS = ("raycast", "mjx")  # world backends of ``jaxnav.make``
 
 
 @struct.dataclass
@@ -50,6 +54,11 @@ class Map:
     @property
     def shape(self) -> tuple[int, int]:
         return self.grid.shape[-2], self.grid.shape[-1]
+
+    def size(self, resolution) -> jax.Array:
+        """Map extent [2] = (W, H) in metres (``resolution`` m per cell)."""
+        h, w = self.shape
+        return jnp.array([w, h], jnp.float32) * resolution
 
 
 @struct.dataclass

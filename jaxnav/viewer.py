@@ -16,9 +16,8 @@ from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from jaxnav.types import FREE, NUM_RAYS, OBJECT, RAY_SPACING_DEG, WALL, Map
+from jaxnav.types import FREE, OBJECT, RAY_OFFSETS_DEG, WALL, Map
 
-RAY_OFFSETS_NP = np.deg2rad(np.arange(NUM_RAYS) * RAY_SPACING_DEG)  # same as jaxnav.sensors.RAY_OFFSETS
 CELL_COLORS = {FREE: "#ffffff", WALL: "#404040", OBJECT: "#c0702a"}  # free white, wall dark grey, object orange-brown
 RAY_COLORS = {WALL: "#1f4fd0", OBJECT: "#e07000", FREE: "#9a9a9a"}  # hit wall / hit object / nothing in range
 PATH_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
@@ -65,7 +64,8 @@ def draw_map(ax, m: Map, resolution: float, show_start_goal: bool = True) -> Non
 
 
 def draw_robot(ax, pos, theta, radius, readings=None, max_range=None, labels=None) -> None:
-    """Draw the robot disc with a heading tick and, if given, its 9 rays from the rim coloured by hit label."""
+    """Draw the robot disc with a heading tick and, if given, its rays from the rim coloured by hit label
+    (9 readings: the thesis layout; n others: n rays evenly around)."""
     pos, theta = np.asarray(pos, float).reshape(2), float(np.asarray(theta))
     if readings is not None:
         readings = np.asarray(readings, float).reshape(-1)
@@ -75,7 +75,8 @@ def draw_robot(ax, pos, theta, radius, readings=None, max_range=None, labels=Non
             hit = np.where(readings < max_range, WALL, FREE)  # label unknown: draw any in-range hit as a wall hit
         else:
             hit = np.full(readings.shape, WALL)
-        for off, r, lab in zip(RAY_OFFSETS_NP, readings, hit):
+        offsets = RAY_OFFSETS_DEG if readings.size == len(RAY_OFFSETS_DEG) else np.arange(readings.size) * 360.0 / readings.size
+        for off, r, lab in zip(np.deg2rad(offsets), readings, hit):
             u = np.array([math.cos(theta + off), math.sin(theta + off)])
             a, b = pos + radius * u, pos + (radius + r) * u
             col = RAY_COLORS.get(int(lab), RAY_COLORS[WALL])

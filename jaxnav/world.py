@@ -8,13 +8,15 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav import geometry
-from jaxnav.sensors import map_size
-from jaxnav.types import (ACTION_STEP_SIGN, ACTION_TURNS_DEG, CS, DS, FS, SS, WS, Discs,
-                          EnvParams, Map)
+from jaxnav.types import (ACTION_STEP_SIGN, ACTION_TURNS_DEG, CS, DS, FORWARD_ACTIONS, FS, RAY_OFFSETS_DEG, SS, WS,
+                          Discs, EnvParams, Map)
 
 TURNS = jnp.deg2rad(jnp.array(ACTION_TURNS_DEG, jnp.float32))  # [8]
 STEP_SIGN = jnp.array(ACTION_STEP_SIGN, jnp.float32)  # [8]
-FORWARD_ACTIONS = 7  # F, L30..R60 move forward; B (index 7) steps back
+# Direction of each action's step relative to the heading before it (rad): its turn, B backwards.
+MOTION_HEADING = jnp.concatenate([TURNS[:FORWARD_ACTIONS], jnp.array([jnp.pi], jnp.float32)])  # [8]
+# The thesis's ray headings relative to the robot (rad, wrapped to [-pi, pi)): 0, 40, ..., 160, -160, ..., -40 deg.
+RAY_ANGLES = jnp.deg2rad(jnp.array([((a + 180.0) % 360.0) - 180.0 for a in RAY_OFFSETS_DEG], jnp.float32))
 
 
 def wrap_angle(a: jax.Array) -> jax.Array:
@@ -44,7 +46,7 @@ def clearance(pos: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Ar
     gx = jnp.maximum(jnp.maximum(m.boxes[0] - pos[0], pos[0] - m.boxes[2]), 0.0)
     gy = jnp.maximum(jnp.maximum(m.boxes[1] - pos[1], pos[1] - m.boxes[3]), 0.0)
     d2 = jnp.min(jnp.where(m.box_valid, gx * gx + gy * gy, geometry.INF), initial=geometry.INF)  # one sqrt, not K
-    d_border = geometry.point_border_distance(pos, map_size(m, params.resolution))
+    d_border = geometry.point_border_distance(pos, m.size(params.resolution))
     d = jnp.minimum(jnp.sqrt(d2), d_border)
     if discs.pos.shape[0] > 0:
         d = jnp.minimum(d, jnp.min(geometry.point_disc_distance(pos, discs.pos, discs.radius, discs.active)))
@@ -109,7 +111,7 @@ def move_discs(discs: Discs, m: Map, params: EnvParams) -> Discs:
 
     The bounce reflects the velocity component(s) along which the move would collide.
     """
-    size = map_size(m, params.resolution)
+    size = m.size(params.resolution)
 
     def blocked(p, r):
         d_box = jnp.min(geometry.point_box_distance(p, m.boxes, m.box_valid), initial=geometry.INF)
@@ -126,3 +128,23 @@ def move_discs(discs: Discs, m: Map, params: EnvParams) -> Discs:
     pos, vel = jax.vmap(one)(discs.pos, discs.vel, discs.radius)
     return discs.replace(pos=jnp.where(discs.active[:, None], pos, discs.pos),
                          vel=jnp.where(discs.active[:, None], vel, discs.vel))
+
+
+def step_clearance(d: jax.Array, params: EnvParams, steps: float = 1.0) -> jax.Array:
+    """Distance [8] from each action (thesis ray layout: readings ``d`` [9], m from the rim)'s swept path to the nearest sensed point, minus r (m).
+
+    Each ray that hits gives a point ``(d_i + r) u(40°·i)`` in the robot frame; an action turns
+    by its angle and moves its centre along a segment of ``steps`` step lengths (B: backwards),
+    so its clearance is the smallest distance from that segment to a sensed point ahead of the
+    motion (a point behind it only gets farther away), minus the radius.
+    """
+    r, s = params.robot_radius, params.step_length * steps
+    hit = d < params.max_range * (1.0 - 1e-4)
+    rho = d + r
+    beta = RAY_ANGLES[None, :] - MOTION_HEADING[:, None]  # [8, 9]
+    f = rho[None, :] * jnp.cos(beta)
+    lat = rho[None, :] * jnp.sin(beta)
+    along = jnp.clip(f, 0.0, s)
+    dist = jnp.sqrt((f - along) ** 2 + lat**2)
+    ahead = f > 0.0  # a point behind the motion only gets farther away
+    return jnp.min(jnp.where(hit[None, :] & ahead, dist, jnp.inf), axis=1) - r

@@ -1,4 +1,4 @@
-<!-- Generated from scenes/tiny.txt by `python -m jaxnav.backends.mjcf scenes/tiny.txt`; do not edit. -->
+<!-- Generated from scenes/tiny.txt by `python scenes/to_mjcf.py scenes/tiny.txt`; do not edit. -->
 <mujoco model="tiny">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.125" integrator="Euler" solver="Newton" cone="pyramidal" iterations="2" ls_iterations="4"/>

@@ -1,4 +1,4 @@
-"""Value iteration, policy iteration and the VI planner (``jaxnav.algos.dp``; thesis Alg. 4.1/4.2).
+"""Value iteration, policy iteration and the VI planner (``jaxnav.planners.dp``; thesis Alg. 4.1/4.2).
 
 Hand-computed Bellman backups (with and without slip, with corner cutting forbidden); VI against
 the Bellman–Ford ``bfs_distance`` (bit for bit) and ``fast_distance`` on random grids, vmapped;
@@ -20,9 +20,11 @@ import pytest
 
 import jaxnav
 from jaxnav import evaluation
-from jaxnav.algos import dp
+from jaxnav import grid
+from jaxnav.planners import dp
+from jaxnav.planners.vi_planner import VIPlanner
 from jaxnav.generators import scene_file
-from jaxnav.generators.connectivity import bfs_distance, fast_distance
+from jaxnav.grid import bfs_distance, fast_distance
 
 SQ2 = math.sqrt(2.0)
 INF = np.inf
@@ -336,10 +338,10 @@ def test_optimal_length_is_value_iteration(small_batch):
     env, params, _, state = small_batch
     l_eval = jax.jit(jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution,
                                                                   params.robot_radius)))(state.map)
-    l_dp = jax.jit(jax.vmap(lambda m: dp.shortest_path_length(m, params)))(state.map)
+    l_dp = jax.jit(jax.vmap(lambda m: grid.shortest_path_length(m, params.resolution, params.robot_radius)))(state.map)
 
     def cross(m):                                       # the old L*: fast_distance on the same grid
-        free, t, s = dp.planning_grid(m, params.resolution, params.robot_radius)
+        free, t, s = grid.planning_grid(m, params.resolution, params.robot_radius)
         return fast_distance(free, t)[s[0], s[1]] * params.resolution
 
     l_fd = jax.jit(jax.vmap(cross))(state.map)
@@ -355,7 +357,7 @@ def test_planner_reaches_the_goal_round_trip(small_batch):
     """The oracle on 8 small maps, round trip (goal, then back to the start: both legs of V)."""
     env, params, obs, state = small_batch  # a reset does not depend on round_trip
     params = params.replace(round_trip=True, max_steps=2 * params.max_steps)
-    planner = dp.VIPlanner(env, params)
+    planner = VIPlanner(env, params)
 
     def run(obs, state):
         v = planner.plan(state.map)
@@ -364,10 +366,10 @@ def test_planner_reaches_the_goal_round_trip(small_batch):
 
     out, v = jax.jit(run)(obs, state)
     assert v.shape == (8, 2) + state.map.grid.shape[1:]
-    s = jax.vmap(lambda m: dp.planning_grid(m, params.resolution, params.robot_radius)[2])(state.map)
+    s = jax.vmap(lambda m: grid.planning_grid(m, params.resolution, params.robot_radius)[2])(state.map)
     assert (np.asarray(v[jnp.arange(8), 1, s[:, 0], s[:, 1]]) == 0).all()     # leg 1 leads to the start
     assert bool(out["success"].all()), out
     assert not bool(out["collision"].any())
-    l_opt = 2 * np.asarray(jax.vmap(lambda m: dp.shortest_path_length(m, params))(state.map))
+    l_opt = 2 * np.asarray(jax.vmap(lambda m: grid.shortest_path_length(m, params.resolution, params.robot_radius))(state.map))
     res = evaluation.summarize(out, l_opt)
     assert res["spl"]["mean"] > 0.9, res["spl"]

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from helpers import make_env, reset_many, tree_equal
-from jaxnav.generators.connectivity import connected
+from jaxnav.grid import connected
 from jaxnav.generators.lattice import Lattice
 from jaxnav.generators.random_obstacles import RandomObstacles
 from jaxnav.generators.scene_file import FixedScene

@@ -393,12 +393,12 @@ def test_point_border_and_disc_distance():
     np.testing.assert_allclose(np.asarray(dd), [4.0, -0.5])
 
 
-def test_segment_boxes_hit_cases():
+def test_swept_disc_boxes_cases():
     boxes = jnp.array([[2.0, 2.0, 3.0, 3.0], [10.0, 10.0, 11.0, 11.0]]).T  # [4, 2]
     valid = jnp.array([True, False])
 
     def hit(a, b, inflate=0.0, v=valid):
-        return np.asarray(geometry.segment_boxes_hit(jnp.array(a), jnp.array(b), boxes, v, inflate))
+        return np.asarray(geometry.swept_disc_boxes(jnp.array(a), jnp.array(b), boxes, v, inflate)[0])
 
     assert hit([0.0, 2.5], [5.0, 2.5])[0]  # crosses
     assert not hit([0.0, 2.5], [1.9, 2.5])[0]  # stops short

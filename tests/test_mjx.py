@@ -94,7 +94,7 @@ def test_rangefinders_agree_with_raycast(mjx_small):
 
     def poses(m, key):
         k1, k2 = jax.random.split(key)
-        pos = jax.random.uniform(k1, (n_pose, 2)) * sensors.map_size(m, params.resolution)
+        pos = jax.random.uniform(k1, (n_pose, 2)) * m.size(params.resolution)
         return pos, jax.random.uniform(k2, (n_pose,), minval=-math.pi, maxval=math.pi)
 
     pos, theta = jax.vmap(poses)(st.map, jax.random.split(jax.random.key(12), 4))
@@ -267,7 +267,7 @@ def test_make_mjx_errors():
 def test_scene_xml_file_is_current_and_measures_like_raycast():
     text = (ROOT / "scenes/tiny.xml").read_text()
     assert text == mjcf.scene_file_xml("scenes/tiny.txt"), \
-        "scenes/tiny.xml is stale: python -m jaxnav.backends.mjcf scenes/tiny.txt -o scenes/tiny.xml"
+        "scenes/tiny.xml is stale: python scenes/to_mjcf.py scenes/tiny.txt -o scenes/tiny.xml"
     model = mujoco.MjModel.from_xml_string(text)
     env, params = make_env("scene:scenes/tiny.txt")
     m = env.generator(jax.random.key(0))

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from jaxnav import replay
-from jaxnav.algos.nnql import NNQL, NNQLConfig, make_train, q_target, scale_q, unscale_q
+from jaxnav.learners.nnql import NNQLConfig, make_train, q_target, scale_q, unscale_q
+from jaxnav.run.build import make_env, make_learner
 from jaxnav.evaluation import rollout
 
 SMALL = dict(env="small", n_envs=16, num_updates=30, batch_size=32, replay_capacity=2048, learning_starts=32,
@@ -49,7 +50,7 @@ def test_replay_masked_insert_and_wrap():
 
 
 def test_seeds_give_independent_runs():
-    train = jax.jit(jax.vmap(make_train(NNQLConfig(**SMALL))))
+    train = jax.jit(jax.vmap(make_train(NNQLConfig(**SMALL), *make_env(NNQLConfig(**SMALL)))))
     rs, metrics = train(jax.random.split(jax.random.PRNGKey(0), 2))
     w = jax.tree.leaves(rs.params)[0]
     assert not np.allclose(w[0], w[1])
@@ -66,7 +67,7 @@ def test_config_errors_name_the_field():
 
 
 def test_safe_states_are_not_trained_on_and_use_the_rule():
-    algo = NNQL(NNQLConfig(**SMALL))
+    algo = make_learner("nnql", NNQLConfig(**SMALL))
     rs = jax.jit(algo.init)(jax.random.PRNGKey(3))
     safe = jax.vmap(algo.env.is_safe, in_axes=(0, None))(rs.env_state, algo.env_params)
     rs2, m = jax.jit(algo.step)(rs)
@@ -81,8 +82,8 @@ def test_nnql_learns_open_scene():
     cfg = NNQLConfig(env="scene:scenes/open.txt", n_envs=128, num_updates=1200, batch_size=256,
                      replay_capacity=50_000, learning_starts=256, reward="sparse", progress_weight=0.1,
                      lr_end=1e-3, temperature_min=0.002)  # a constant rate and a low floor learn fastest here
-    algo = NNQL(cfg)
-    rs, _ = jax.jit(make_train(cfg))(jax.random.PRNGKey(0))
+    algo = make_learner("nnql", cfg)
+    rs, _ = jax.jit(make_train(cfg, algo.env, algo.env_params))(jax.random.PRNGKey(0))
     obs, st = jax.vmap(algo.env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(9), 128), algo.env_params)
     out, _ = jax.jit(lambda o, s: rollout(algo.env, algo.env_params, algo.policy(rs.params), o, s,
                                           jax.random.PRNGKey(1), algo.env_params.max_steps))(obs, st)
@@ -95,11 +96,11 @@ def test_thesis16_inputs_and_five_actions():
     """Ablation layouts: 16 inputs (wall flags of the 5 front rays) and eq. 5.17's five outputs,
     whose greedy actions are always among F, L30, L60, R30, R60 outside the safe state."""
     import jaxnav
-    from jaxnav.algos.nnql import FIVE_ACTIONS, NNQL, OBS16, NNQLConfig
+    from jaxnav.learners.nnql import FIVE_ACTIONS, OBS16, NNQLConfig
 
     assert len(OBS16) == 16 and OBS16[11:] == (11, 12, 13, 18, 19)
     assert [jaxnav.ACTION_NAMES[a] for a in FIVE_ACTIONS] == ["F", "L30", "L60", "R30", "R60"]
-    algo = NNQL(NNQLConfig(env="small", n_envs=8, num_updates=4, batch_size=16, replay_capacity=64,
+    algo = make_learner("nnql", NNQLConfig(env="small", n_envs=8, num_updates=4, batch_size=16, replay_capacity=64,
                            learning_starts=8, obs_layout="thesis16", action_set="five", safe_rule=False))
     rs = algo.init(jax.random.PRNGKey(0))
     assert rs.params["params"]["Dense_0"]["kernel"].shape == (16, 8)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import helpers
-from jaxnav import evaluation
-from jaxnav.algos import pso
+from jaxnav import evaluation, geometry
+from jaxnav.planners import follower, pso
 from jaxnav.types import Discs
 
 CFG = pso.PSOConfig(n_particles=32, n_iters=60, n_waypoints=4)  # small swarm: fast tests
@@ -53,8 +53,8 @@ def planned():
         obs, state = jax.vmap(env.reset_episode, in_axes=(0, 0, 0, 0, None))(
             jax.random.split(jax.random.key(1), n), maps, discs, jnp.full((n,), np.pi / 4, jnp.float32), params)
         plans = pso.plan_batch(keys, state.map, params, CFG)
-        blind = pso.follower_policy(plans[0], params)
-        swerve = pso.follower_policy(plans[0], params, pso.FollowerConfig(safety="swerve"))
+        blind = follower.follower_policy(plans[0], params)
+        swerve = follower.follower_policy(plans[0], params, follower.FollowerConfig(safety="swerve"))
         policy = lambda o, s: jnp.where(jnp.arange(n) == SWERVE_DISC, swerve(o, s), blind(o, s))
         out, _ = evaluation.rollout(env, params, policy, obs, state, jax.random.key(2), params.max_steps)
         return plans, out
@@ -133,7 +133,7 @@ def test_exact_segment_check_catches_a_clipped_corner():
     boxes = jnp.array([[10.0], [10.0], [11.0], [11.0]])
     valid = jnp.array([True])
     rho = 1.0
-    hits = jax.jit(pso.segment_box_hits)
+    hits = jax.jit(geometry.swept_disc_boxes)
     n = jnp.array([1.0, -1.0]) / np.sqrt(2.0)  # the segment runs along this direction past the corner
     normal = jnp.array([1.0, 1.0]) / np.sqrt(2.0)
     corner = jnp.array([11.0, 11.0])
@@ -161,7 +161,7 @@ def test_segment_check_matches_brute_force():
     valid = jnp.asarray(rng.uniform(size=6) < 0.8)
     seg = rng.uniform(-2, 22, (200, 2, 2)).astype(np.float32)
     rho = 0.7
-    fn = jax.jit(jax.vmap(lambda s: pso.segment_box_hits(s[0], s[1], jnp.asarray(boxes), valid, rho)[0]))
+    fn = jax.jit(jax.vmap(lambda s: geometry.swept_disc_boxes(s[0], s[1], jnp.asarray(boxes), valid, rho)[0]))
     hit = np.asarray(fn(jnp.asarray(seg)))
     t = np.linspace(0, 1, 20001)[:, None]
     checked = 0
@@ -185,7 +185,7 @@ def test_config_validation():
     with pytest.raises(ValueError, match="w_collision"):
         pso.PSOConfig(w_collision=0.0).validate()
     with pytest.raises(ValueError, match="safety.*'none', 'swerve'"):
-        pso.FollowerConfig(safety="brake").validate()
+        follower.FollowerConfig(safety="brake").validate()
 
 
 def test_follower_reaches_the_goal(planned):

@@ -1,4 +1,4 @@
-"""``connectivity.fast_distance`` (Gauss–Seidel raster sweeps) against ``bfs_distance`` (Jacobi
+"""``grid.fast_distance`` (Gauss–Seidel raster sweeps) against ``bfs_distance`` (Jacobi
 Bellman–Ford, the reference), against an independent heapq Dijkstra, and on hand-computed
 grids: same 8-connected graph (diagonals only when both side cells are free), same costs
 (1 and sqrt 2), float32, ``inf`` where unreachable.
@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from jaxnav.generators.connectivity import (_jacobi_step, _row_relax_loop, _row_relax_unrolled, bfs_distance,
+from jaxnav.grid import (_jacobi_step, _row_relax_loop, _row_relax_unrolled, bfs_distance,
                                             fast_distance)
 
 SQ2 = math.sqrt(2.0)

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.algos import linear_sarsa, tabular
-from jaxnav.algos.td import qlearning_td, sarsa_td
+from jaxnav.learners import linear_sarsa, tabular
+from jaxnav.learners.td import qlearning_td, sarsa_td
+from jaxnav.run.build import make_learner
 
 ROOT = Path(__file__).resolve().parents[1]
 EDGES = tabular.normalized_edges((1.0, 2.5), step_length=1.0, max_range=6.0)  # thesis-250: 1/6, 2.5/6
@@ -48,7 +49,7 @@ def test_discretize_known_observations():
 
 def test_discretize_env_observations_in_range():
     env, params = jaxnav.make("small")
-    algo = tabular.QLearning(tabular.qlearning_defaults(env="small", n_envs=4, num_updates=10))
+    algo = make_learner("qlearning", tabular.qlearning_defaults(env="small", n_envs=4, num_updates=10))
     obs = jnp.stack([obs_vector(np.random.default_rng(i).random(9), i % 9, i % 2) for i in range(32)])
     s = np.asarray(algo.states(obs))
     assert s.min() >= 0 and s.max() < algo.n_states
@@ -158,7 +159,7 @@ def test_simultaneous_updates_match_the_formula_and_are_deterministic():
 @pytest.fixture(scope="module")
 def small_sarsa():
     cfg = tabular.sarsa_defaults(env="small", n_envs=16, num_updates=20, exploration="epsilon", epsilon=1.0)
-    algo = tabular.Sarsa(cfg)
+    algo = make_learner("sarsa", cfg)
     rs = jax.jit(algo.init)(jax.random.PRNGKey(0))
     return algo, rs
 
@@ -254,7 +255,7 @@ def test_train_py_and_eval_py(algo, trained_runs):
 # -- tabular Q-learning reaches the value-iteration policy ------------------------------------
 def test_qlearning_converges_to_the_value_iteration_policy():
     """The Q update and the simultaneous-update rule above, run on ``dp``'s grid MDP of a tiny map."""
-    from jaxnav.algos import dp
+    from jaxnav.planners import dp
 
     free = np.ones((5, 5), bool)
     free[1:4, 2] = False  # a wall with gaps above and below it

@@ -301,40 +301,16 @@ def map_scene_xml(m, params, n_discs: int = 0, physics: MjxPhysics = MjxPhysics(
 
 def scene_file_xml(path: str, theta: float = 0.0) -> str:
     """The MJCF text of a jaxnav scene file (``scenes/*.txt``) with the registry's parameters
-    (``jaxnav.make("scene:PATH")``), headed by a comment saying how it was made."""
+    (``jaxnav.make("scene:PATH")``: ``EnvParams()`` plus the file's keys), headed by a comment saying how it was made."""
     from jaxnav.generators.scene_file import load_scene, scene_env_params, scene_map
-    from jaxnav.registry import THESIS_PARAMS
+    from jaxnav.types import EnvParams
 
     scene = load_scene(path)
-    params = scene_env_params(scene, THESIS_PARAMS)
+    params = scene_env_params(scene, EnvParams())
     xml = map_scene_xml(scene_map(scene), params, name=scene.name, theta=theta)
-    return (f"<!-- Generated from {path} by `python -m jaxnav.backends.mjcf {path}"
+    return (f"<!-- Generated from {path} by `python scenes/to_mjcf.py {path}"
             f"{f' --theta {theta:g}' if theta else ''}`; do not edit. -->\n" + xml)
-
-
-def main(argv=None) -> int:
-    """``python -m jaxnav.backends.mjcf scenes/tiny.txt [-o scenes/tiny.xml]``."""
-    import argparse
-    import sys
-
-    ap = argparse.ArgumentParser(prog="python -m jaxnav.backends.mjcf",
-                                 description="Write the MuJoCo (MJCF) scene of a jaxnav scene file.")
-    ap.add_argument("scene", help="scene file (scenes/*.txt)")
-    ap.add_argument("-o", "--out", help="output .xml (default: stdout)")
-    ap.add_argument("--theta", type=float, default=0.0, help="initial robot heading (rad)")
-    args = ap.parse_args(argv)
-    xml = scene_file_xml(args.scene, args.theta)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(xml)
-    else:
-        sys.stdout.write(xml)
-    return 0
 
 
 __all__ = ["MjxPhysics", "GeomLayout", "ROBOT_BODY", "PARK_Z", "PARK_SIZE", "scene_xml", "map_scene_xml",
            "box_geometry", "border_geometry", "border_thickness", "scene_file_xml"]
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

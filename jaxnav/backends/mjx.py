@@ -137,7 +137,7 @@ class MjxNavEnv(NavEnv):
         mx = self.mjx_model_sensors if sensors_on else self.mjx_model
         r = jnp.asarray(params.robot_radius, jnp.float32)
         height = 2.0 * r
-        size = sensors.map_size(m, params.resolution)
+        size = m.size(params.resolution)
         bpos, bsize = box_geometry(m.boxes, m.box_valid, height, xp=jnp)
         wpos, wsize = border_geometry(size[0], size[1], border_thickness(r, xp=jnp), height, xp=jnp)
         gpos = jnp.concatenate([wpos, bpos]).astype(jnp.float32)  # [4 + K, 3]: border, then boxes

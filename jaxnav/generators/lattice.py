@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from jaxnav.generators.connectivity import connected
+from jaxnav.grid import connected
 from jaxnav.generators.random_obstacles import rasterize
 from jaxnav.types import OBJECT, WALL, Map, pad_boxes
 

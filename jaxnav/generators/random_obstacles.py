@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav import geometry
-from jaxnav.generators.connectivity import connected
+from jaxnav.grid import connected
 from jaxnav.types import OBJECT, Map, pad_boxes
 
 

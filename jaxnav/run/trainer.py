@@ -26,20 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.algos import linear_sarsa, tabular
-from jaxnav.algos.common import chunk_plan
-from jaxnav.algos.nnql import NNQL, NNQLConfig
+from jaxnav.learners.common import chunk_plan
 from jaxnav.run import checkpoint, files, sharding
-
-from jaxnav.algos.nnql import train_py_defaults as nnql_defaults
-
-# name -> (learner class, config class, the config ``python train.py --algo NAME`` starts from)
-ALGOS = {
-    "nnql": (NNQL, NNQLConfig, nnql_defaults),
-    "qlearning": (tabular.QLearning, tabular.TabularConfig, tabular.qlearning_defaults),
-    "sarsa": (tabular.Sarsa, tabular.TabularConfig, tabular.sarsa_defaults),
-    "linear_sarsa": (linear_sarsa.LinearSarsa, linear_sarsa.LinearSarsaConfig, linear_sarsa.train_py_defaults),
-}
+from jaxnav.run.build import ALGOS, make_learner
 
 
 class Interrupted(KeyboardInterrupt):
@@ -74,15 +63,7 @@ class _SigintFlag:
         return False
 
 
-def make_algo(algo: str, config_dict: dict):
-    if algo not in ALGOS:
-        raise ValueError(f"algo={algo!r}: allowed values are {', '.join(map(repr, ALGOS))}")
-    cls, cfg_cls, _ = ALGOS[algo]
-    names = {f.name for f in dataclasses.fields(cfg_cls)}
-    unknown = sorted(set(config_dict) - names)
-    if unknown:
-        raise ValueError(f"config fields {unknown} are not {cfg_cls.__name__} fields ({sorted(names)})")
-    return cls(cfg_cls(**config_dict))
+make_algo = make_learner  # the learner of a run's (algo, config dict); see jaxnav.run.build
 
 
 def abstract_state(algo):

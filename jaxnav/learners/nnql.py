@@ -24,9 +24,12 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-import jaxnav
+from jaxnav.sensors import require_thesis_rays
+from jaxnav.types import ACTION_NAMES, NUM_ACTIONS, EnvState
+from jaxnav.env import OBS_SIZE
 from jaxnav import replay
-from jaxnav.algos.common import LearnerConfig, ParallelEnvs, need, train_fn
+from jaxnav.checks import require_option as need
+from jaxnav.learners.common import LearnerConfig, ParallelEnvs, train_fn
 
 
 @dataclass(frozen=True)
@@ -105,8 +108,8 @@ def train_py_defaults(**overrides) -> NNQLConfig:
 # otherwise without dropping distances (SPEC §1 keeps 20 as the default).
 OBS16 = tuple(range(11)) + tuple(11 + i for i in (0, 1, 2, 7, 8))
 # Eq. 5.17's five outputs: forward and the ±30°/±60° turns (no ±45°, no emergency backward step).
-FIVE_ACTIONS = (jaxnav.ACTION_NAMES.index("F"), jaxnav.ACTION_NAMES.index("L30"), jaxnav.ACTION_NAMES.index("L60"),
-                jaxnav.ACTION_NAMES.index("R30"), jaxnav.ACTION_NAMES.index("R60"))
+FIVE_ACTIONS = (ACTION_NAMES.index("F"), ACTION_NAMES.index("L30"), ACTION_NAMES.index("L60"),
+                ACTION_NAMES.index("R30"), ACTION_NAMES.index("R60"))
 
 
 class QNetwork(nn.Module):
@@ -114,7 +117,7 @@ class QNetwork(nn.Module):
 
     hidden: int = 8
     activation: str = "sigmoid"
-    n_actions: int = jaxnav.NUM_ACTIONS
+    n_actions: int = NUM_ACTIONS
 
     @nn.compact
     def __call__(self, x):
@@ -149,7 +152,7 @@ class RunnerState:
     params: Any
     target_params: Any
     opt_state: Any
-    env_state: jaxnav.EnvState  # batched [N]
+    env_state: EnvState  # batched [N]
     obs: jax.Array  # [N, 20]
     buffer: replay.Replay
     key: jax.Array
@@ -163,11 +166,11 @@ class NNQL(ParallelEnvs):
 
     name = "nnql"
 
-    def __init__(self, config: NNQLConfig, env_overrides: dict | None = None):
-        self.config = config.validate()
-        self._make_env(config, env_overrides)
+    def __init__(self, config: NNQLConfig, env, env_params):
+        self._bind(config, env, env_params)
+        require_thesis_rays(env_params, "the nnql learner (its 20 network inputs)")
         self.five = config.action_set == "five"
-        self.net = QNetwork(config.hidden, config.activation, len(FIVE_ACTIONS) if self.five else jaxnav.NUM_ACTIONS)
+        self.net = QNetwork(config.hidden, config.activation, len(FIVE_ACTIONS) if self.five else NUM_ACTIONS)
         # Linear decay from lr to lr_end over the run (per SGD step): the greedy policy of a
         # constant-rate run keeps flipping between checkpoints; a decaying rate lets it settle.
         lr = optax.linear_schedule(config.lr, config.lr_end, config.num_updates * config.updates_per_step)
@@ -188,7 +191,7 @@ class NNQL(ParallelEnvs):
         takes and which are never trained on, map to 0)."""
         if not self.five:
             return action
-        inv = jnp.zeros((jaxnav.NUM_ACTIONS,), jnp.int32).at[jnp.array(FIVE_ACTIONS)].set(
+        inv = jnp.zeros((NUM_ACTIONS,), jnp.int32).at[jnp.array(FIVE_ACTIONS)].set(
             jnp.arange(len(FIVE_ACTIONS), dtype=jnp.int32))
         return inv[action]
 
@@ -199,11 +202,11 @@ class NNQL(ParallelEnvs):
 
     def init(self, key: jax.Array) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
-        params = self.net.init(k_net, jnp.zeros((1, len(OBS16) if self.config.obs_layout == "thesis16" else jaxnav.OBS_SIZE)))
+        params = self.net.init(k_net, jnp.zeros((1, len(OBS16) if self.config.obs_layout == "thesis16" else OBS_SIZE)))
         obs, env_state = self.reset_envs(k_env)
         cap = max(self.config.replay_capacity, 1)
         return RunnerState(params=params, target_params=params, opt_state=self.tx.init(params), env_state=env_state,
-                           obs=obs, buffer=replay.init(cap, jaxnav.OBS_SIZE), key=k_run, t=jnp.int32(0),
+                           obs=obs, buffer=replay.init(cap, OBS_SIZE), key=k_run, t=jnp.int32(0),
                            episodes=jnp.int32(0), ep_return=jnp.zeros((self.config.n_envs,), jnp.float32))
 
     def _targets(self, params, target_params, reward, done, next_obs, q_sa):
@@ -282,10 +285,10 @@ class NNQL(ParallelEnvs):
         return rs, metrics
 
 
-def make_train(config: NNQLConfig, env_overrides: dict | None = None):
+def make_train(config: NNQLConfig, env, env_params):
     """PureJaxRL-style ``train(key) -> (RunnerState, metrics per update step)``.
 
     Map refreshes (``maps_refresh_every``) split the scan into chunks, exactly as ``train.py``
     runs it, so a driver run and ``train(key)`` agree.
     """
-    return train_fn(NNQL(config, env_overrides))
+    return train_fn(NNQL(config, env, env_params))

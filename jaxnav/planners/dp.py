@@ -4,13 +4,13 @@
 The MDP (known transitions, the thesis's ``M = {S, A, T, r, gamma}``):
 
 - **States**: the free cells of the planning grid, i.e. the occupancy grid with every occupied
-  cell grown by the robot radius rounded up to whole cells (``connectivity.inflate``; the outside
+  cell grown by the robot radius rounded up to whole cells (``grid.inflate``; the outside
   of the grid is wall) — the same grid ``evaluation.optimal_length`` measures L* on. Cells are
   (row, col) = (y index, x index).
 - **Actions**: the 8 king moves ``MOVES`` (index k = direction 45°·k counter-clockwise from +x:
   E, NE, N, NW, W, SW, S, SE). A move is *allowed* from a cell when its target cell is free and,
   for a diagonal, both side cells are free too (no corner cutting) — exactly the graph of
-  ``connectivity.bfs_distance`` / ``fast_distance``. Only allowed moves may be chosen.
+  ``grid.bfs_distance`` / ``fast_distance``. Only allowed moves may be chosen.
 - **Costs** (the thesis's r, as a cost to minimise): the length of the move made,
   ``resolution × 1`` (straight) or ``resolution × √2`` (diagonal). The goal cell is absorbing
   with cost 0 (V = 0 there).
@@ -40,7 +40,7 @@ values are the start of a second stage of slip sweeps.
 
 With ``tol = 0`` (default) the loop stops at a sweep that changes nothing: the float32 fixpoint
 of the backup. Without slip that fixpoint is unique (costs >= 1 cell), so V equals
-``connectivity.bfs_distance × resolution`` bit for bit (``fast_distance``, whose in-row jumps
+``grid.bfs_distance × resolution`` bit for bit (``fast_distance``, whose in-row jumps
 add whole run lengths at once, can differ from it in the last bit). With slip the values converge
 geometrically in principle; on the thesis-250 maps (slip 0.1) they reach the float32 fixpoint
 too, ~270 sweeps after the deterministic stage, and ``tol > 0`` stops earlier. Sweeps with
@@ -72,10 +72,8 @@ The min is a compare + select: ``jnp.minimum``'s NaN handling made the sweep ~7x
 XLA:CPU. Still, Jacobi VI needs ~250 sweeps per thesis-250 map where ``fast_distance``'s
 Gauss–Seidel raster sweeps settle in a few rounds: L* by VI costs ~2.5-5x more on the CPU.
 
-The planner (``VIPlanner``, ``planner_action``) drives the env's robot with full map knowledge
-(the oracle row of every comparison): among the 8 env actions it takes the one whose predicted
-next pose (the noise-free motion model of eq. 5.12) does not collide and has the lowest
-cost-to-go, read off V by a local continuous extension (see ``cost_to_go``).
+The planner that drives the env's robot on V is ``planners/vi_planner.py``; the planning grid
+and the relaxation are ``jaxnav.grid``'s.
 """
 from __future__ import annotations
 
@@ -86,9 +84,9 @@ import math
 import jax
 import jax.numpy as jnp
 
-from jaxnav import geometry, world
 from jaxnav.checks import checker
-from jaxnav.generators.connectivity import broadcast_unbatched, flood_fill_bits, inflate, pack_bits, world_to_cell
+from jaxnav import grid
+from jaxnav.grid import flood_fill_bits, pack_bits
 
 SQRT2 = math.sqrt(2.0)
 # (d_row, d_col) = (dy, dx) of move k: direction 45°·k counter-clockwise from +x.
@@ -134,23 +132,7 @@ class DPConfig:
         return self
 
 
-# ---------------------------------------------------------------------------------------------
-# Shifted-array building blocks. Arrays are [H, W, *batch]; "padded" ones carry a ring of one
-# blocked / +inf cell around the grid (the outside of the map is wall).
-# ---------------------------------------------------------------------------------------------
-def _pad(a: jax.Array, fill) -> jax.Array:
-    return jnp.pad(a, [(1, 1), (1, 1)] + [(0, 0)] * (a.ndim - 2), constant_values=fill)
-
-
-def _nb(ap: jax.Array, dy: int, dx: int) -> jax.Array:
-    """a[y + dy, x + dx] for every interior (y, x) of the padded array ``ap``."""
-    h, w = ap.shape[0] - 2, ap.shape[1] - 2
-    return ap[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-
-
-def _min(a, b):
-    # compare + select: vectorizes on XLA:CPU, where jnp.minimum's NaN handling costs more.
-    return jnp.where(a < b, a, b)
+_pad, _nb, _min = grid.pad, grid.neighbour, grid.select_min  # shifted-array building blocks ([H, W, *batch])
 
 
 def _allowed(fp: jax.Array) -> list:
@@ -186,28 +168,10 @@ def _q_cells(v: jax.Array, fp: jax.Array, slip: float, gamma: float) -> list:
     return q
 
 
-def _backup_det(v: jax.Array, fp: jax.Array, gamma: float, centre=None) -> jax.Array:
-    """min_a Q(s, a) without slip, the cheap way (same float32 result as the min over
-    ``_q_cells``: rounding is monotone, so min(a, b) + c == min(a + c, b + c)). Diagonals share
-    their side-cell tests: min over dx of [free(y, x+dx)] V(y+dy, x+dx), then [free(y+dy, x)].
-    Blocked cells come out +inf; with ``centre`` (bool [H, W, *b]) only those cells are backed
-    up and the others keep ``v`` (one select either way)."""
-    vp = _pad(v, _INF)
-    g = (lambda x: x) if gamma == 1.0 else (lambda x: jnp.float32(gamma) * x)
-    best = g(_min(_min(_nb(vp, 0, 1), _nb(vp, 0, -1)), _min(_nb(vp, 1, 0), _nb(vp, -1, 0)))) + jnp.float32(1.0)
-    left, right = _nb(fp, 0, -1), _nb(fp, 0, 1)
-    for dy in (1, -1):
-        d = _min(jnp.where(left, _nb(vp, dy, -1), _INF), jnp.where(right, _nb(vp, dy, 1), _INF))
-        best = _min(best, jnp.where(_nb(fp, dy, 0), g(d) + jnp.float32(SQRT2), _INF))
-    if centre is None:
-        return jnp.where(_nb(fp, 0, 0), best, _INF)
-    return jnp.where(centre, best, v)
-
-
 def _backup(v: jax.Array, fp: jax.Array, cfg: DPConfig, centre=None) -> jax.Array:
     """min_a Q(s, a) (cells) on every cell, or only on ``centre`` cells (the others keep ``v``)."""
     if cfg.slip == 0.0:
-        return _backup_det(v, fp, cfg.gamma, centre)
+        return grid.relax8(v, fp, cfg.gamma, centre)
     q = _q_cells(v, fp, cfg.slip, cfg.gamma)
     best = q[0]
     for k in range(1, NUM_MOVES):
@@ -215,9 +179,6 @@ def _backup(v: jax.Array, fp: jax.Array, cfg: DPConfig, centre=None) -> jax.Arra
     return best if centre is None else jnp.where(centre, best, v)
 
 
-# ---------------------------------------------------------------------------------------------
-# Policy iteration's set-up: reachability, V_0
-# ---------------------------------------------------------------------------------------------
 def _unpack_bits(packed: jax.Array, w: int) -> jax.Array:
     h, nw = packed.shape
     bits = (packed[:, :, None] >> jnp.arange(32, dtype=jnp.uint32)) & jnp.uint32(1)
@@ -251,9 +212,6 @@ def _pi_init(free: jax.Array, goal_cell: jax.Array, gamma: float):
     return v0, active
 
 
-# ---------------------------------------------------------------------------------------------
-# Value iteration (Alg. 4.2)
-# ---------------------------------------------------------------------------------------------
 def _goal_mask(shape, goal_cell):
     return jnp.zeros(shape, bool).at[goal_cell[0], goal_cell[1]].set(True)
 
@@ -342,43 +300,15 @@ def _vi_batch(free, goal_cell, cfg: DPConfig, resolution: float):
 _CPU_CHUNK = 8  # maps per batch-last chunk on CPU: one AVX vector of float32 per grid cell
 
 
-def _vi_chunked(free, goal_cell, cfg: DPConfig, resolution: float):
-    """``_vi_batch`` over chunks of ``_CPU_CHUNK`` maps in turn (``lax.map``); padding maps are
-    all blocked (they converge in one trip)."""
-    b = free.shape[0]
-    if b == 1:  # one map: the [H, W] layout vectorizes along the rows ([H, W, 1] would not vectorize)
-        return jax.tree.map(lambda x: x[None], _vi_single(free[0], goal_cell[0], cfg, resolution))
-    n = -(-b // _CPU_CHUNK)
-    if n == 1:
-        return _vi_batch(free, goal_cell, cfg, resolution)
-    pad = n * _CPU_CHUNK - b
-    free = jnp.concatenate([free, jnp.zeros((pad,) + free.shape[1:], bool)])
-    goal_cell = jnp.concatenate([goal_cell, jnp.zeros((pad, 2), goal_cell.dtype)])
-    shape = (n, _CPU_CHUNK)
-    out = jax.lax.map(lambda a: _vi_batch(a[0], a[1], cfg, resolution),
-                      (free.reshape(shape + free.shape[1:]), goal_cell.reshape(shape + (2,))))
-    return jax.tree.map(lambda x: x.reshape((n * _CPU_CHUNK,) + x.shape[2:])[:b], out)
-
-
 def _to_metres(v, resolution: float):
     return v if resolution == 1.0 else v * jnp.float32(resolution)
 
 
 @functools.lru_cache(maxsize=None)
 def _vi_cv(cfg: DPConfig, resolution: float):
-    @jax.custom_batching.custom_vmap
-    def vi(free, goal_cell):
-        return _vi_single(free, goal_cell, cfg, resolution)
-
-    @vi.def_vmap
-    def vi_vmap(axis_size, in_batched, free, goal_cell):
-        free, goal_cell = broadcast_unbatched(axis_size, in_batched, free, goal_cell)
-        out = jax.lax.platform_dependent(
-            free, goal_cell, cpu=functools.partial(_vi_chunked, cfg=cfg, resolution=resolution),
-            default=functools.partial(_vi_batch, cfg=cfg, resolution=resolution))
-        return out, (True, True, True)
-
-    return vi
+    return grid.batch_last_vmap(functools.partial(_vi_single, cfg=cfg, resolution=resolution),
+                                functools.partial(_vi_batch, cfg=cfg, resolution=resolution), _CPU_CHUNK,
+                                balanced=False, one_map_unbatched=True, n_out=3)
 
 
 def value_iteration(free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPConfig(), resolution: float = 1.0):
@@ -494,123 +424,3 @@ def policy_iteration(free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPCo
     init = (v0, pi0, jnp.bool_(False), jnp.int32(0), jnp.int32(0))
     v, pi, conv, rounds, sweeps = jax.lax.while_loop(lambda c: ~c[2] & (c[3] < cfg.max_policy_iters), body, init)
     return _to_metres(v, float(resolution)), pi, rounds, sweeps, conv
-
-
-# ---------------------------------------------------------------------------------------------
-# Maps of the env
-# ---------------------------------------------------------------------------------------------
-def planning_grid(m, resolution: float, robot_radius: float, target=None):
-    """(free [H, W], target cell, start cell) of map ``m``: the grid with obstacles grown by the
-    robot radius rounded up to whole cells (as ``connectivity.connected``), the outside is wall;
-    the start, goal and target cells are free (the robot stands there / must reach them)."""
-    target = m.goal if target is None else target
-    cells = int(math.ceil(robot_radius / resolution - 1e-9))
-    free = ~inflate(m.grid != 0, cells)
-    t = world_to_cell(target, resolution)
-    s = world_to_cell(m.start, resolution)
-    g = world_to_cell(m.goal, resolution)
-    free = free.at[t[0], t[1]].set(True).at[s[0], s[1]].set(True).at[g[0], g[1]].set(True)
-    return free, t, s
-
-
-def shortest_path_length(m, params, target=None, cfg: DPConfig = DPConfig()) -> jax.Array:
-    """L* (m): value iteration's optimal cost-to-go (no slip) from the start cell of map ``m`` to
-    ``target`` (default: the goal) on its planning grid; +inf if unreachable. vmap over maps."""
-    cfg = dataclasses.replace(cfg, slip=0.0, gamma=1.0)
-    free, t, s = planning_grid(m, params.resolution, params.robot_radius, target)
-    v, _, _ = value_iteration(free, t, cfg, params.resolution)
-    return v[s[0], s[1]]
-
-
-# ---------------------------------------------------------------------------------------------
-# The planner policy (oracle with full map knowledge)
-# ---------------------------------------------------------------------------------------------
-_OFFSETS = jnp.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)], jnp.int32)  # [9, 2]
-
-
-def cost_to_go(v: jax.Array, p: jax.Array, resolution: float) -> jax.Array:
-    """Cost-to-go (m) of a point ``p`` = (x, y) metres from a cell value grid ``v`` [H, W]:
-    min over the 3×3 cells c around p's cell of V(c) + |p − centre(c)|.
-
-    At a cell centre this is V itself (a cell's best move leads to a neighbour whose centre is
-    exactly the move cost away), between centres it falls at rate 1 toward the next cell of an
-    optimal path, and it is finite next to the reachable cells even where V is +inf.
-    """
-    h, w = v.shape
-    rc = world_to_cell(p, resolution)[None, :] + _OFFSETS  # [9, 2] (row, col)
-    inside = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
-    rcc = jnp.clip(rc, 0, jnp.array([h - 1, w - 1]))
-    centre = (rcc[:, ::-1].astype(jnp.float32) + 0.5) * resolution  # (x, y)
-    val = v[rcc[:, 0], rcc[:, 1]] + jnp.linalg.norm(centre - p[None, :], axis=-1)
-    return jnp.min(jnp.where(inside, val, _INF))
-
-
-def planner_action(v_legs: jax.Array, state, params, clearance_margin: float = 0.05,
-                   blocked_penalty: float = 1e4, turn_tiebreak: float = 1e-3) -> jax.Array:
-    """The oracle's action for one robot: among the 8 env actions, the one whose predicted pose
-    (noise-free eq. 5.12 motion) keeps a clearance > d_col + ``clearance_margin`` × step length
-    from the boxes, the border and the moving discs where they will be after the step
-    (``world.move_discs``, as the env moves them), and has the lowest ``cost_to_go`` on V of the
-    current leg (``v_legs`` [legs, H, W]: leg 0 = to the goal, leg 1 = back to the start in
-    round-trip mode), plus one step length (all actions move one step, so it only matters for the
-    ordering with the penalties). A pose whose cell is blocked or unreachable on the planning grid
-    costs ``blocked_penalty`` more (inflated cells are physically free, so the robot may cross
-    them, but only when nothing else does); ``turn_tiebreak`` × |turn| (rad) breaks ties toward
-    straight moves. If every action collides, the one with the largest clearance. Pure; vmap over
-    robots.
-    """
-    legs = v_legs.shape[0]
-    v = v_legs[jnp.clip(state.leg, 0, legs - 1)]
-    res = params.resolution
-    theta = world.wrap_angle(state.theta + world.TURNS)  # [8]
-    pos = state.pos[None, :] + (world.STEP_SIGN * params.step_length)[:, None] * geometry.unit(theta)  # [8, 2]
-    discs = world.move_discs(state.discs, state.map, params) if state.discs.pos.shape[0] else state.discs
-    clear = jax.vmap(world.clearance, in_axes=(0, None, None, None))(pos, state.map, discs, params)
-    ctg = jax.vmap(lambda p: cost_to_go(v, p, res))(pos)
-    h, w = v.shape
-    cell = jnp.clip(jnp.floor(pos[:, ::-1] / res).astype(jnp.int32), 0, jnp.array([h - 1, w - 1]))  # (row, col)
-    blocked = ~jnp.isfinite(v[cell[:, 0], cell[:, 1]])
-    score = (params.step_length + ctg + jnp.where(blocked, blocked_penalty, 0.0)
-             + turn_tiebreak * jnp.abs(world.TURNS))
-    ok = clear > params.d_col + clearance_margin * params.step_length
-    score = jnp.where(ok, score, _INF)
-    a = jnp.argmin(score)
-    return jnp.where(jnp.isfinite(score[a]), a, jnp.argmax(clear)).astype(jnp.int32)
-
-
-class VIPlanner:
-    """Value-iteration planner for an env (the oracle: it sees the whole map).
-
-    ``V = planner.plan(maps)`` — maps batched [N] (``state.map``) — gives V [N, legs, H, W]
-    (metres, deterministic ``cfg`` values; legs = 2 in round-trip mode: to the goal and back to
-    the start); ``planner.policy(V)`` is a ``policy(obs [N, obs_size], env_state [N]) -> actions [N]``
-    for ``evaluation.rollout``. The robot does not use the safe-state rule: the oracle drives
-    every step.
-    """
-
-    def __init__(self, env, params, cfg: DPConfig = DPConfig(), clearance_margin: float = 0.05):
-        """``clearance_margin``: safety margin over d_col, in step lengths (see ``planner_action``)."""
-        self.env = env
-        self.params = params
-        self.cfg = cfg.validate()
-        self.clearance_margin = float(clearance_margin)
-
-    def plan_one(self, m) -> jax.Array:
-        p = self.params
-        targets = [m.goal, m.start] if p.round_trip else [m.goal]
-        out = []
-        for t in targets:
-            free, tc, _ = planning_grid(m, p.resolution, p.robot_radius, t)
-            out.append(value_iteration(free, tc, self.cfg, p.resolution)[0])
-        return jnp.stack(out)
-
-    def plan(self, maps) -> jax.Array:
-        return jax.vmap(self.plan_one)(maps)
-
-    def policy(self, v: jax.Array):
-        params, margin = self.params, self.clearance_margin
-
-        def act(obs, env_state):
-            return jax.vmap(lambda vv, s: planner_action(vv, s, params, margin))(v, env_state)
-
-        return act

@@ -16,17 +16,12 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 
-import jaxnav
+from jaxnav.types import BACKENDS
 from jaxnav import exploration
-from jaxnav.checks import require
+from jaxnav.checks import require_option as need
 
 METRIC_KEYS = ("episodes", "successes", "collisions", "timeouts", "return_sum", "reward", "loss", "explore",
                "safe_fraction")
-
-
-def need(config, ok: bool, field: str, allowed: str) -> None:
-    """Raise ``ValueError("--field=value: allowed values are ...")`` unless ``ok``."""
-    require(ok, f"--{field.replace('_', '-')}", getattr(config, field), allowed)
 
 
 @dataclass(frozen=True)
@@ -70,7 +65,7 @@ class LearnerConfig:
         need(self, self.exploration in ("boltzmann", "epsilon"), "exploration", "'boltzmann', 'epsilon'")
         need(self, self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
         need(self, self.progress_weight >= 0, "progress_weight", ">= 0")
-        need(self, self.backend in jaxnav.BACKENDS, "backend", ", ".join(map(repr, jaxnav.BACKENDS)))
+        need(self, self.backend in BACKENDS, "backend", ", ".join(map(repr, BACKENDS)))
         need(self, self.n_envs >= 1, "n_envs", "integers >= 1")
         need(self, self.num_updates >= 1, "num_updates", "integers >= 1")
         need(self, 0.0 <= self.gamma < 1.0, "gamma", "[0, 1)")
@@ -93,11 +88,10 @@ class ParallelEnvs:
     ``episodes`` (completed, all robots) and ``ep_return`` [N].
     """
 
-    def _make_env(self, config: LearnerConfig, env_overrides: dict | None) -> None:
-        overrides = dict(reward=config.reward, progress_weight=config.progress_weight, **(env_overrides or {}))
-        self.env, self.env_params = jaxnav.make(config.env, backend=config.backend, **overrides)
-        if not config.safe_rule:
-            self.env_params = self.env_params.replace(safe_rule=False)
+    def _bind(self, config: LearnerConfig, env, env_params) -> None:
+        """Keep the validated config and the env the driver built for it (``jaxnav.run.build``)."""
+        self.config = config.validate()
+        self.env, self.env_params = env, env_params
 
     # -- acting -----------------------------------------------------------------------------
     def exploration_value(self, episodes):

@@ -41,7 +41,7 @@ collides with a box iff its distance to the box is ≤ ``ρ = r + margin``, i.e.
 the box's Minkowski sum with a disc of radius ρ (a rounded box). That is tested exactly as: the
 segment meets the box grown by ρ in x only, or the box grown by ρ in y only (slab clips, the
 cross-shaped core of the rounded box), or passes within ρ of one of the 4 corners
-(``segment_box_hits``). Outside the grid is wall; waypoints are clipped to ``[ρ, size − ρ]``
+(``geometry.swept_disc_boxes``). Outside the grid is wall; waypoints are clipped to ``[ρ, size − ρ]``
 and the start/goal are the map's own (the env guarantees their clearance), so the border is
 never crossed. Dynamic discs are *not* in the map the planner sees; the env still simulates
 them (rays, clearance, collisions) while the robot follows the plan (``follower_policy``), so
@@ -53,22 +53,7 @@ projection on the start→goal line (monotone paths); the rest are arcs ``line +
 bent to a random side by a random amplitude ``|A| ≤ init_arc`` × the start–goal distance, plus
 Gaussian noise ``init_noise`` × that distance / (K + 1). Initial velocities are zero.
 
-The follower
-------------
-``follower_policy(waypoints, params)`` returns an env policy ``(obs [N, 20], env_state [N]) ->
-actions [N]`` that steers along each robot's plan with the 8 discrete actions. It is stateless
-(pure pursuit on the pose): the robot's nearest point on its path (projection on every
-segment, arc length ``s*``) is found from the pose each step, the "carrot" is the path point at
-arc length ``s* + lookahead`` (the goal once that passes the end), and the action is the forward
-action whose turn points the heading nearest the carrot (``world.goal_seeking_action``). On the
-round trip's return leg (``env_state.leg == 1``) the reversed path is followed. Because the
-nearest point is searched over the whole path, a path that passes close to itself may let the
-robot skip ahead; PSO paths minimise length and rarely do. Safety (``FollowerConfig.safety``):
-``"none"`` (default) follows the plan blindly, so a disc the plan did not know about is hit
-when it crosses the path; ``"swerve"`` replaces an action whose next ``safety_steps`` steps
-(straight on) would pass closer than ``safety_distance`` to a point the rays sense
-(``thermal.step_clearance``) by the clear forward action whose turn is nearest the planned
-one (B if none is clear): a reflex, off by default so that the comparison measures the plan.
+The follower that tracks a plan in the env is ``planners/follower.py``.
 """
 from __future__ import annotations
 
@@ -81,9 +66,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav import world
-from jaxnav.algos import thermal
+from jaxnav import geometry
+from jaxnav.planners.follower import FollowerConfig, follower_policy
 from jaxnav.checks import checker
-from jaxnav.sensors import map_size
 from jaxnav.types import NUM_RAYS, EnvParams, Map
 
 MAX_TURN = math.radians(60.0)  # the largest turn one action makes (thesis eq. 5.12)
@@ -147,83 +132,12 @@ class PSOConfig:
         return self
 
 
-@dataclass(frozen=True)
-class FollowerConfig:
-    """How the robot follows a planned path in the env (see the module docstring)."""
-
-    lookahead: float = 1.5
-    """carrot distance along the path beyond the nearest path point (m)"""
-    safety: Literal["none", "swerve"] = "none"
-    """'none': follow the plan blindly; 'swerve': avoid a heading whose ray reads < safety_distance"""
-    safety_distance: float = 0.3
-    """(swerve) clearance (m, rim) a step must keep from every sensed point, else it is replaced"""
-    safety_steps: float = 2.0
-    """(swerve) look-ahead of that check, in step lengths (the swept segment continues straight)"""
-
-    def validate(self) -> "FollowerConfig":
-        need = checker(self, "FollowerConfig.")
-        need(self.lookahead > 0, "lookahead", "> 0")
-        need(self.safety in ("none", "swerve"), "safety", "'none', 'swerve'")
-        need(self.safety_distance >= 0, "safety_distance", ">= 0")
-        need(self.safety_steps > 0, "safety_steps", "> 0")
-        return self
-
-
-# --------------------------------------------------------------------------------------------
-# Exact segment collision tests
-# --------------------------------------------------------------------------------------------
-def _slab(a: jax.Array, d: jax.Array, lo_x, lo_y, hi_x, hi_y) -> tuple[jax.Array, jax.Array]:
-    """Entry/exit parameters t ∈ ℝ of the line a + t d (d not normalised) through boxes [K] (slab method)."""
-    small = jnp.abs(d) <= 1e-12
-    inv = jnp.where(small, 1e30, 1.0 / jnp.where(small, 1.0, d))  # an axis-parallel segment stays exact
-    ax, bx = (lo_x - a[0]) * inv[0], (hi_x - a[0]) * inv[0]
-    ay, by = (lo_y - a[1]) * inv[1], (hi_y - a[1]) * inv[1]
-    # A coordinate with d = 0 gives ±huge values on both ends when inside the slab, the same sign outside.
-    t_in = jnp.maximum(jnp.minimum(ax, bx), jnp.minimum(ay, by))
-    t_out = jnp.minimum(jnp.maximum(ax, bx), jnp.maximum(ay, by))
-    return t_in, t_out
-
-
-def point_segment_distance(p: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
-    """Distance from points ``p`` [..., 2] to the segment a→b ([2] each)."""
-    ab = b - a
-    t = jnp.clip(jnp.sum((p - a) * ab, axis=-1) / jnp.maximum(jnp.sum(ab * ab), 1e-12), 0.0, 1.0)
-    q = a + t[..., None] * ab
-    return jnp.linalg.norm(p - q, axis=-1)
-
-
-def segment_box_hits(a: jax.Array, b: jax.Array, boxes: jax.Array, valid: jax.Array, radius) -> tuple[jax.Array, jax.Array]:
-    """Exact disc-swept segment vs boxes: which boxes [4, K] lie within ``radius`` of segment a→b.
-
-    A segment is within ρ of a box iff it meets the box's Minkowski sum with a disc of radius
-    ρ: the box grown by ρ in x only, or grown by ρ in y only, or a disc of radius ρ around one
-    of its 4 corners. The box edges are cell edges, so this is the exact test against every
-    occupied cell the swept disc touches.
-    Returns (hit [K] bool, length of the segment inside the box grown by ρ on all sides [K], m).
-    """
-    d = b - a
-    x0, y0, x1, y1 = boxes[0], boxes[1], boxes[2], boxes[3]
-    tx_in, tx_out = _slab(a, d, x0 - radius, y0, x1 + radius, y1)
-    ty_in, ty_out = _slab(a, d, x0, y0 - radius, x1, y1 + radius)
-    meets = lambda t_in, t_out: (jnp.maximum(t_in, 0.0) <= jnp.minimum(t_out, 1.0))
-    corners = jnp.stack([jnp.stack([x0, y0], -1), jnp.stack([x1, y0], -1),
-                         jnp.stack([x0, y1], -1), jnp.stack([x1, y1], -1)])  # [4, K, 2]
-    near_corner = jnp.any(point_segment_distance(corners, a, b) <= radius, axis=0)
-    hit = (meets(tx_in, tx_out) | meets(ty_in, ty_out) | near_corner) & valid
-    tg_in, tg_out = _slab(a, d, x0 - radius, y0 - radius, x1 + radius, y1 + radius)
-    inside = jnp.maximum(jnp.minimum(tg_out, 1.0) - jnp.maximum(tg_in, 0.0), 0.0) * jnp.linalg.norm(d)
-    return hit, jnp.where(hit, inside, 0.0)
-
-
 def path_collisions(points: jax.Array, m: Map, radius) -> tuple[jax.Array, jax.Array]:
     """Per segment of the polyline ``points`` [n, 2]: (colliding boxes [n-1] int, inside length [n-1] m)."""
-    hit, inside = jax.vmap(lambda a, b: segment_box_hits(a, b, m.boxes, m.box_valid, radius))(points[:-1], points[1:])
+    hit, inside = jax.vmap(lambda a, b: geometry.swept_disc_boxes(a, b, m.boxes, m.box_valid, radius))(points[:-1], points[1:])
     return jnp.sum(hit, axis=-1), jnp.sum(inside, axis=-1)
 
 
-# --------------------------------------------------------------------------------------------
-# Fitness
-# --------------------------------------------------------------------------------------------
 def path_terms(points: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig) -> dict:
     """The fitness terms of one path ``points`` [K+2, 2] (start, waypoints, goal)."""
     seg = points[1:] - points[:-1]
@@ -286,7 +200,7 @@ def init_swarm(key: jax.Array, m: Map, lo: jax.Array, hi: jax.Array, cfg: PSOCon
 def _plan(key: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig):
     """PSO on one map; returns (best path [K+2, 2], its fitness, collision free, gbest fitness per iteration)."""
     rho = params.robot_radius + cfg.margin
-    size = map_size(m, params.resolution)
+    size = m.size(params.resolution)
     lo = jnp.minimum(rho, size / 2)
     hi = jnp.maximum(size - rho, size / 2)
     lo2, hi2 = jnp.tile(lo, cfg.n_waypoints), jnp.tile(hi, cfg.n_waypoints)
@@ -353,55 +267,6 @@ def plan_batch(keys: jax.Array, maps: Map, params: EnvParams, cfg: PSOConfig = P
     """``plan`` vmapped over keys [B] and maps [B]: (waypoints [B, K+2, 2], cost [B], collision_free [B])."""
     cfg = cfg.validate()
     return jax.vmap(lambda k, m: plan(k, m, params, cfg))(keys, maps)
-
-
-# --------------------------------------------------------------------------------------------
-# Following the plan in the env
-# --------------------------------------------------------------------------------------------
-def carrot(path: jax.Array, pos: jax.Array, lookahead) -> jax.Array:
-    """Pure-pursuit target on the polyline ``path`` [n, 2]: the point ``lookahead`` metres along the
-    path beyond the point of the path nearest ``pos`` (the path's end once that passes it)."""
-    a, b = path[:-1], path[1:]
-    ab = b - a
-    seg_len = jnp.linalg.norm(ab, axis=-1)
-    t = jnp.clip(jnp.sum((pos - a) * ab, axis=-1) / jnp.maximum(seg_len**2, 1e-12), 0.0, 1.0)
-    d = jnp.linalg.norm(a + t[:, None] * ab - pos, axis=-1)
-    j = jnp.argmin(d)
-    cum = jnp.concatenate([jnp.zeros((1,)), jnp.cumsum(seg_len)])  # arc length at each point [n]
-    s = jnp.minimum(cum[j] + t[j] * seg_len[j] + lookahead, cum[-1])
-    i = jnp.clip(jnp.searchsorted(cum, s, side="right") - 1, 0, a.shape[0] - 1)
-    u = jnp.clip((s - cum[i]) / jnp.maximum(seg_len[i], 1e-12), 0.0, 1.0)
-    return a[i] + u * ab[i]
-
-
-def follow_action(path: jax.Array, obs: jax.Array, env_state, params: EnvParams, cfg: FollowerConfig) -> jax.Array:
-    """One robot's action: steer at the carrot of its path (reversed on the return leg)."""
-    path = jnp.where(env_state.leg == 1, path[::-1], path)
-    target = carrot(path, env_state.pos, cfg.lookahead)
-    a = world.goal_seeking_action(env_state.pos, env_state.theta, target)
-    if cfg.safety == "swerve":
-        # The step of each action vs the points the rays sense (thermal.step_clearance); keep the
-        # planned turn if its step is clear, else the clear forward action with the nearest turn, else B.
-        room = thermal.step_clearance(obs[:NUM_RAYS] * params.max_range, params, cfg.safety_steps)  # [8]
-        ok = room >= cfg.safety_distance
-        planned = world.TURNS[a]
-        err = jnp.where(ok[:7], jnp.abs(world.wrap_angle(world.TURNS[:7] - planned)), jnp.inf)
-        alt = jnp.where(jnp.any(ok[:7]), jnp.argmin(err), 7)
-        a = jnp.where(ok[a], a, alt)
-    return a.astype(jnp.int32)
-
-
-def follower_policy(waypoints: jax.Array, params: EnvParams, cfg: FollowerConfig = FollowerConfig()) -> Callable:
-    """Env policy ``(obs [N, 20], env_state [N]) -> actions [N]`` following ``waypoints`` [N, K+2, 2]
-    (one plan per robot, e.g. from ``plan_batch`` on ``env_state.map``)."""
-    cfg = cfg.validate()
-    if cfg.safety == "swerve":
-        thermal.check_ray_layout(params, "pso.follower_policy(safety='swerve')")
-
-    def policy(obs, env_state):
-        return jax.vmap(lambda p, o, s: follow_action(p, o, s, params, cfg))(waypoints, obs, env_state)
-
-    return policy
 
 
 def make_policy(keys: jax.Array, env_state, params: EnvParams, cfg: PSOConfig = PSOConfig(),

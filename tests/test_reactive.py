@@ -10,9 +10,9 @@ import pytest
 
 import helpers
 from jaxnav import evaluation
-from jaxnav.algos import thermal
+from jaxnav.planners import reactive
 
-CFG = thermal.ThermalConfig()
+CFG = reactive.ThermalConfig()
 WALL_Y = 16.0  # the long wall's lower face (wall map)
 BOX = (10.0, 12.0, 22.0, 20.0)  # x0, y0, x1, y1 of the box map's block
 
@@ -50,7 +50,7 @@ def rolled():
     n = len(maps)
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *maps)
     discs = jax.tree.map(lambda *x: jnp.stack(x), *[helpers.no_discs()] * n)
-    policy = thermal.make_policy(params, CFG)
+    policy = reactive.make_policy(params, CFG)
 
     @jax.jit
     def run(maps, discs, thetas):
@@ -124,9 +124,9 @@ def test_wall_law_turns_toward_the_set_distance():
     set_c = r + CFG.d_set
     ds = np.array([set_c - 0.5, set_c, set_c + 0.5])
     left = jnp.asarray(np.stack([readings(x) for x in ds]))
-    turn = np.asarray(jax.jit(jax.vmap(lambda d: thermal.follow_left(d, r, CFG)[0]))(left))
+    turn = np.asarray(jax.jit(jax.vmap(lambda d: reactive.follow_left(d, r, CFG)[0]))(left))
     assert turn[0] < 0 and abs(turn[1]) < 1e-5 and turn[2] > 0
-    policy = jax.jit(thermal.make_policy(params, CFG))
+    policy = jax.jit(reactive.make_policy(params, CFG))
 
     def obs_of(d, v):
         return np.concatenate([d / big, [v / 8.0, 0.0], np.zeros(9)]).astype(np.float32)
@@ -135,23 +135,23 @@ def test_wall_law_turns_toward_the_set_distance():
     o = np.stack([obs_of(readings(ds[0]), 2), obs_of(readings(ds[2]), 2),
                   obs_of(readings(ds[0], -1), 7), obs_of(readings(ds[2], -1), 7)])
     acts = np.asarray(policy(jnp.asarray(o), None))
-    turns = np.asarray(thermal._TURNS)[acts]
+    turns = np.asarray(reactive._TURNS)[acts]
     assert turns[0] < 0 and turns[1] > 0 and turns[2] > 0 and turns[3] < 0
     # Wall ahead as well as on the left: turn away (right).
     d = readings(ds[1]).copy()
     d[0] = 1.0
     a = int(np.asarray(policy(jnp.asarray(obs_of(d, 2)[None]), None))[0])
-    assert np.asarray(thermal._TURNS)[a] < 0
+    assert np.asarray(reactive._TURNS)[a] < 0
 
 
 def test_config_validation():
     with pytest.raises(ValueError, match="d_set"):
-        thermal.ThermalConfig(d_set=0.0).validate()
+        reactive.ThermalConfig(d_set=0.0).validate()
     with pytest.raises(ValueError, match="wall_range"):
-        thermal.ThermalConfig(d_set=2.0, wall_range=1.0).validate()
+        reactive.ThermalConfig(d_set=2.0, wall_range=1.0).validate()
     with pytest.raises(ValueError, match="corner_turn_deg"):
-        thermal.ThermalConfig(corner_turn_deg=90.0).validate()
+        reactive.ThermalConfig(corner_turn_deg=90.0).validate()
     params = helpers.make_env("small")[1]
     if hasattr(params, "num_rays"):
         with pytest.raises(ValueError, match="num_rays=12"):
-            thermal.make_policy(params.replace(num_rays=12))
+            reactive.make_policy(params.replace(num_rays=12))

@@ -30,9 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import jaxnav
-from jaxnav.algos.td import TDConfig, TDLearner
-from jaxnav.types import ACTION_STEP_SIGN, ACTION_TURNS_DEG, RAY_SPACING_DEG
+from jaxnav.learners.common import train_fn
+from jaxnav.learners.td import TDConfig, TDLearner
+from jaxnav.types import ACTION_STEP_SIGN, ACTION_TURNS_DEG, NUM_ACTIONS, NUM_RAYS, RAY_SPACING_DEG
 
 N_FEATURES = 15
 
@@ -50,15 +50,15 @@ def action_headings_deg() -> np.ndarray:
 def _bracketing_rays():
     """For each action, the two rays around h_a and the interpolation weight of the second."""
     h = np.mod(action_headings_deg(), 360.0)
-    i0 = np.floor(h / RAY_SPACING_DEG).astype(int) % jaxnav.NUM_RAYS
-    i1 = (i0 + 1) % jaxnav.NUM_RAYS
+    i0 = np.floor(h / RAY_SPACING_DEG).astype(int) % NUM_RAYS
+    i1 = (i0 + 1) % NUM_RAYS
     t = (h - RAY_SPACING_DEG * i0) / RAY_SPACING_DEG
     return i0, i1, t.astype(np.float32)
 
 
 def _rays_near_headings() -> np.ndarray:
     """[8, 9] mask: the rays within 40° (one ray spacing) of each action's heading h_a."""
-    diff = np.abs((np.arange(jaxnav.NUM_RAYS)[None, :] * RAY_SPACING_DEG - action_headings_deg()[:, None] + 180.0)
+    diff = np.abs((np.arange(NUM_RAYS)[None, :] * RAY_SPACING_DEG - action_headings_deg()[:, None] + 180.0)
                   % 360.0 - 180.0)
     return diff <= RAY_SPACING_DEG + 1e-6
 
@@ -66,9 +66,9 @@ def _rays_near_headings() -> np.ndarray:
 def features(obs: jax.Array, step_over_range: float) -> jax.Array:
     """f(s, a) for every action: obs [..., 20] -> [..., 8, 15] (table in the module docstring)."""
     i0, i1, t = _bracketing_rays()
-    d = obs[..., :jaxnav.NUM_RAYS]
-    v = jnp.round(obs[..., jaxnav.NUM_RAYS] * (jaxnav.NUM_RAYS - 1))
-    seen = obs[..., jaxnav.NUM_RAYS + 1]
+    d = obs[..., :NUM_RAYS]
+    v = jnp.round(obs[..., NUM_RAYS] * (NUM_RAYS - 1))
+    seen = obs[..., NUM_RAYS + 1]
     goal = jnp.deg2rad(v * RAY_SPACING_DEG)[..., None]  # [..., 1]
     align = jnp.cos(jnp.deg2rad(jnp.asarray(action_headings_deg(), jnp.float32)) - goal)  # [..., 8]
     clear = (1.0 - t) * d[..., i0] + t * d[..., i1]
@@ -76,7 +76,7 @@ def features(obs: jax.Array, step_over_range: float) -> jax.Array:
     block1 = (near < step_over_range).astype(jnp.float32)
     block2 = (near < 2.0 * step_over_range).astype(jnp.float32)
     shape = align.shape
-    one_hot = jnp.broadcast_to(jnp.eye(jaxnav.NUM_ACTIONS, dtype=jnp.float32)[1:].T, shape + (jaxnav.NUM_ACTIONS - 1,))
+    one_hot = jnp.broadcast_to(jnp.eye(NUM_ACTIONS, dtype=jnp.float32)[1:].T, shape + (NUM_ACTIONS - 1,))
     cols = [jnp.ones(shape), align, seen[..., None] * align, clear, block1, block2, align * (1.0 - block1),
             jnp.broadcast_to(jnp.min(d, axis=-1, keepdims=True), shape)]
     f = jnp.stack(cols, axis=-1)
@@ -96,8 +96,8 @@ class LinearSarsa(TDLearner):
     name = "linear_sarsa"
     on_policy = True
 
-    def __init__(self, config: LinearSarsaConfig, env_overrides: dict | None = None):
-        super().__init__(config, env_overrides)
+    def __init__(self, config: LinearSarsaConfig, env, env_params):
+        super().__init__(config, env, env_params)
         self.step_over_range = float(self.env_params.step_length / self.env_params.max_range)
 
     def init_params(self, key):
@@ -120,3 +120,8 @@ def train_py_defaults(**overrides) -> LinearSarsaConfig:
                 progress_weight=0.1, gamma=0.9, exploration="epsilon", epsilon=0.2, epsilon_decay=0.9,
                 epsilon_min=0.02, beta=0.05, beta_end=0.005)
     return LinearSarsaConfig(**{**base, **overrides})
+
+
+def make_train(config: LinearSarsaConfig, env, env_params):
+    """PureJaxRL-style ``train(key) -> (TDState, metrics per update step)`` of linear SARSA."""
+    return train_fn(LinearSarsa(config, env, env_params))

@@ -57,14 +57,11 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav.checks import checker
-from jaxnav.types import NUM_RAYS, EnvParams
+from jaxnav import world
+from jaxnav.sensors import require_thesis_rays
+from jaxnav.types import ACTION_B, FORWARD_ACTIONS, NUM_RAYS, EnvParams
 
-# Turn of each action in radians (F, L30, L45, L60, R30, R45, R60) and B.
-_TURNS_DEG = (0.0, 30.0, 45.0, 60.0, -30.0, -45.0, -60.0)
-_TURNS = jnp.deg2rad(jnp.array(_TURNS_DEG, jnp.float32))
-ACT_B = 7
-# Ray headings relative to the robot (rad, wrapped to [-pi, pi)): 0, 40, 80, 120, 160, -160, ..., -40 deg.
-RAY_ANGLES = jnp.deg2rad(jnp.array([((40.0 * i + 180.0) % 360.0) - 180.0 for i in range(NUM_RAYS)], jnp.float32))
+_TURNS = world.TURNS[:FORWARD_ACTIONS]  # turns (rad) of the forward actions F, L30, L45, L60, R30, R45, R60
 # Turn toward the goal per goal sector v: ±30° for the sectors beside the heading (the goal is
 # then within ±20° of it at the next step, no zig-zag), the largest turn (±60°) otherwise.
 GOAL_TURN = jnp.deg2rad(jnp.array([0.0, 30.0, 60.0, 60.0, 60.0, -60.0, -60.0, -60.0, -30.0], jnp.float32))
@@ -173,51 +170,22 @@ def act(obs: jax.Array, params: EnvParams, cfg: ThermalConfig) -> jax.Array:
     return choose_action(turn, d, params, cfg)
 
 
-def step_clearance(d: jax.Array, params: EnvParams, steps: float = 1.0) -> jax.Array:
-    """Distance [8] from each action's swept path to the nearest sensed point, minus r (m).
-
-    Each ray that hits gives a point ``(d_i + r) u(40°·i)`` in the robot frame; an action turns
-    by its angle and moves its centre along a segment of ``steps`` step lengths (B: backwards),
-    so its clearance is the smallest distance from that segment to a sensed point ahead of the
-    motion (a point behind it only gets farther away), minus the radius.
-    """
-    r, s = params.robot_radius, params.step_length * steps
-    hit = d < params.max_range * (1.0 - 1e-4)
-    rho = d + r
-    heading = jnp.concatenate([_TURNS, jnp.array([jnp.pi])])  # [8]; B moves backwards
-    beta = RAY_ANGLES[None, :] - heading[:, None]  # [8, 9]
-    f = rho[None, :] * jnp.cos(beta)
-    lat = rho[None, :] * jnp.sin(beta)
-    along = jnp.clip(f, 0.0, s)
-    dist = jnp.sqrt((f - along) ** 2 + lat**2)
-    ahead = f > 0.0  # a point behind the motion only gets farther away
-    return jnp.min(jnp.where(hit[None, :] & ahead, dist, jnp.inf), axis=1) - r
-
-
 def choose_action(turn: jax.Array, d: jax.Array, params: EnvParams, cfg: ThermalConfig) -> jax.Array:
     """The forward action whose turn is nearest ``turn`` among those whose step keeps ``stop_distance``
     from every sensed point (rule 3); else B if that is safe; else the forward action with most room."""
-    room = step_clearance(d, params)  # [8]
+    room = world.step_clearance(d, params)  # [8]
     safe = room >= cfg.stop_distance
-    err = jnp.where(safe[:7], jnp.abs(_TURNS - turn), jnp.inf)
+    err = jnp.where(safe[:FORWARD_ACTIONS], jnp.abs(_TURNS - turn), jnp.inf)
     nearest = jnp.argmin(err).astype(jnp.int32)
-    most_room = jnp.argmax(room[:7]).astype(jnp.int32)
-    fallback = jnp.where(safe[ACT_B], ACT_B, most_room)
-    return jnp.where(jnp.any(safe[:7]), nearest, fallback).astype(jnp.int32)
-
-
-def check_ray_layout(params: EnvParams, who: str) -> None:
-    """The control laws read rays by index: they need the thesis layout (9 rays 40° apart, 360°)."""
-    n, fov = getattr(params, "num_rays", NUM_RAYS), getattr(params, "ray_fov_deg", 360.0)
-    if n != NUM_RAYS or fov != 360.0:
-        raise ValueError(f"{who} needs the thesis ray layout: EnvParams.num_rays={n!r} (allowed: {NUM_RAYS}), "
-                         f"ray_fov_deg={fov!r} (allowed: 360.0)")
+    most_room = jnp.argmax(room[:FORWARD_ACTIONS]).astype(jnp.int32)
+    fallback = jnp.where(safe[ACTION_B], ACTION_B, most_room)
+    return jnp.where(jnp.any(safe[:FORWARD_ACTIONS]), nearest, fallback).astype(jnp.int32)
 
 
 def make_policy(params: EnvParams, cfg: ThermalConfig = ThermalConfig()) -> Callable:
     """Env policy ``(obs [N, 20], env_state [N]) -> actions [N]``; uses the observation only."""
     cfg = cfg.validate()
-    check_ray_layout(params, "thermal.make_policy")
+    require_thesis_rays(params, "reactive.make_policy")
 
     def policy(obs, env_state=None):
         return jax.vmap(lambda o: act(o, params, cfg))(obs)

@@ -1,9 +1,16 @@
-"""On-device connectivity and shortest paths on occupancy grids (bounded loops only).
+"""Grid graph maths, the one home for it (ARCHITECTURE.md): connectivity, the planning grid,
+the 8-connected relaxation and shortest-path lengths on occupancy grids (bounded loops only).
 
-``connected`` is the check every generator runs: start and goal must be joined by cells a disc
-robot fits through. It is conservative — obstacles are grown by the robot radius and the grid
-may be coarsened (a coarse block is free only if all its cells are), so "connected" here
-implies connected on the exact grid, and a rejected map is only ever a false alarm.
+- ``connected`` is the check every generator runs: start and goal must be joined by cells a disc
+  robot fits through. It is conservative — obstacles are grown by the robot radius and the grid
+  may be coarsened (a coarse block is free only if all its cells are), so "connected" here
+  implies connected on the exact grid, and a rejected map is only ever a false alarm.
+- ``planning_grid`` is the grid every planner and L* work on (obstacles grown by the robot
+  radius rounded up to whole cells), ``relax8`` the one Bellman relaxation of its 8-connected
+  graph (no corner cutting), ``bfs_distance`` the Jacobi reference, ``fast_distance`` the
+  Gauss–Seidel solver and ``shortest_path_length`` the L* that SPL uses (DESIGN.md "Evaluation").
+- ``batch_last_vmap`` is how a solver runs under ``vmap``: maps laid out batch-last, in chunks
+  on the CPU (shared by ``fast_distance`` and value iteration in ``planners/dp.py``).
 """
 from __future__ import annotations
 
@@ -12,9 +19,6 @@ import math
 
 import jax
 import jax.numpy as jnp
-
-_CROSS = ((0, 1), (0, -1), (1, 0), (-1, 0))
-
 
 def inflate(occ: jax.Array, cells: int) -> jax.Array:
     """Grow occupied cells [H, W] bool by ``cells`` in every direction (square structuring element).
@@ -81,6 +85,31 @@ def world_to_cell(p: jax.Array, resolution: float, f: int = 1) -> jax.Array:
     return jnp.floor(p[::-1] / (resolution * f)).astype(jnp.int32)
 
 
+def planning_grid(m, resolution: float, robot_radius: float, target=None):
+    """(free [H, W], target cell, start cell) of map ``m``: the grid with obstacles grown by the
+    robot radius rounded up to whole cells (as ``connected``), the outside is wall; the start,
+    goal and target cells are free (the robot stands there / must reach them)."""
+    target = m.goal if target is None else target
+    cells = int(math.ceil(robot_radius / resolution - 1e-9))
+    free = ~inflate(m.grid != 0, cells)
+    t = world_to_cell(target, resolution)
+    s = world_to_cell(m.start, resolution)
+    g = world_to_cell(m.goal, resolution)
+    free = free.at[t[0], t[1]].set(True).at[s[0], s[1]].set(True).at[g[0], g[1]].set(True)
+    return free, t, s
+
+
+def shortest_path_length(m, resolution: float, robot_radius: float, target=None) -> jax.Array:
+    """L8 (m): the 8-connected shortest path (no corner cutting) from the start cell of map ``m``
+    to ``target`` (default: its goal) on its planning grid; ``inf`` if unreachable. Equals value
+    iteration's optimal cost-to-go there (no slip) bit for bit (tests/test_dp.py). vmap over maps."""
+    free, t, s = planning_grid(m, resolution, robot_radius, target)
+    v = fast_distance(free, t)
+    if resolution != 1.0:
+        v = v * jnp.float32(resolution)
+    return v[s[0], s[1]]
+
+
 def connected(grid: jax.Array, start: jax.Array, goal: jax.Array, resolution: float, robot_radius: float,
               coarsen: int = 1) -> jax.Array:
     """Whether a disc robot can go from ``start`` to ``goal`` (metres) on ``grid`` [H, W]."""
@@ -97,38 +126,19 @@ def connected(grid: jax.Array, start: jax.Array, goal: jax.Array, resolution: fl
     return (goal_bit == 1) & free[s[0], s[1]]
 
 
-def bfs_distance(free: jax.Array, goal_cell: jax.Array, max_iters: int, diagonal: bool = True) -> jax.Array:
+def bfs_distance(free: jax.Array, goal_cell: jax.Array, max_iters: int) -> jax.Array:
     """Exact shortest-path cost [H, W] (in cells) to ``goal_cell`` over free cells.
 
     8-connected moves cost 1 (straight) or sqrt(2) (diagonal, only when both side cells are
     free: no corner cutting); unreachable cells get ``inf``. A bounded Bellman–Ford relaxation
-    (every sweep relaxes all cells at once), stopped when nothing changes.
+    (``jacobi_step``: every sweep relaxes all cells at once), stopped when nothing changes. The
+    reference the faster ``fast_distance`` and value iteration are tested against.
     """
-    h, w = free.shape
-    inf = jnp.float32(jnp.inf)
-    dist0 = jnp.full((h, w), inf).at[goal_cell[0], goal_cell[1]].set(0.0)
-    dist0 = jnp.where(free, dist0, inf)
-    moves = [(dy, dx, 1.0) for dy, dx in _CROSS]
-    if diagonal:
-        moves += [(dy, dx, math.sqrt(2.0)) for dy in (1, -1) for dx in (1, -1)]
-
-    def shift_f(a, dy, dx):
-        pad = jnp.pad(a, 1, constant_values=jnp.inf)
-        return jax.lax.dynamic_slice(pad, (1 - dy, 1 - dx), (h, w))
-
-    def shift_b(a, dy, dx):
-        pad = jnp.pad(a, 1, constant_values=False)
-        return jax.lax.dynamic_slice(pad, (1 - dy, 1 - dx), (h, w))
+    dist0 = _goal_dist0(free, goal_cell)
 
     def body(carry):
         dist, _, it = carry
-        best = dist
-        for dy, dx, c in moves:
-            cand = shift_f(dist, dy, dx) + c
-            if dy and dx:
-                cand = jnp.where(shift_b(free, dy, 0) & shift_b(free, 0, dx), cand, inf)
-            best = jnp.minimum(best, cand)
-        best = jnp.where(free, best, inf)
+        best = jacobi_step(dist, free)
         return best, jnp.any(best < dist), it + 1
 
     dist, _, _ = jax.lax.while_loop(lambda c: c[1] & (c[2] < max_iters), body, (dist0, jnp.bool_(True), jnp.int32(0)))
@@ -136,26 +146,53 @@ def bfs_distance(free: jax.Array, goal_cell: jax.Array, max_iters: int, diagonal
 
 
 _SQRT2 = math.sqrt(2.0)
-_MOVES8 = [(dy, dx, 1.0) for dy, dx in _CROSS] + [(dy, dx, _SQRT2) for dy in (1, -1) for dx in (1, -1)]
+_INF = float("inf")
 
 
-def _jacobi_step(dist: jax.Array, free: jax.Array) -> jax.Array:
-    """One ``bfs_distance`` relaxation (all 8 moves, all cells at once) of [H, W, *batch] arrays."""
-    h, w = free.shape[:2]
-    padw = [(1, 1), (1, 1)] + [(0, 0)] * (free.ndim - 2)
-    pad_d = jnp.pad(dist, padw, constant_values=jnp.inf)
-    pad_f = jnp.pad(free, padw, constant_values=False)
+def pad(a: jax.Array, fill) -> jax.Array:
+    """``a`` [H, W, *batch] with a ring of one ``fill`` cell around the grid (the outside is wall)."""
+    return jnp.pad(a, [(1, 1), (1, 1)] + [(0, 0)] * (a.ndim - 2), constant_values=fill)
 
-    def at(a, dy, dx):  # a[y - dy, x - dx]
-        return a[1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
 
-    best = dist
-    for dy, dx, c in _MOVES8:
-        cand = at(pad_d, dy, dx) + jnp.float32(c)
-        if dy and dx:
-            cand = jnp.where(at(pad_f, dy, 0) & at(pad_f, 0, dx), cand, jnp.inf)
-        best = jnp.minimum(best, cand)
-    return jnp.where(free, best, jnp.inf)
+def neighbour(ap: jax.Array, dy: int, dx: int) -> jax.Array:
+    """a[y + dy, x + dx] for every interior (y, x) of the padded array ``ap``."""
+    h, w = ap.shape[0] - 2, ap.shape[1] - 2
+    return ap[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+
+
+def select_min(a, b):
+    """min(a, b) as compare + select: vectorizes on XLA:CPU, where ``jnp.minimum``'s NaN handling costs more."""
+    return jnp.where(a < b, a, b)
+
+
+def relax8(v: jax.Array, fp: jax.Array, gamma: float = 1.0, centre=None) -> jax.Array:
+    """The one 8-connected relaxation of the grid graph: per cell, min over its allowed moves of
+    move cost (1 or √2 cells) + ``gamma`` × v(target). A diagonal is allowed only when both side
+    cells are free (no corner cutting). ``v`` [H, W, *b] (+inf on blocked cells), ``fp`` the
+    padded free mask (``pad(free, False)``).
+
+    Diagonals share their side-cell tests: min over dx of [free(y, x+dx)] v(y+dy, x+dx), then
+    [free(y+dy, x)] (the same float32 as the min over all 8 candidates: rounding is monotone, so
+    min(a, b) + c == min(a + c, b + c)). Blocked cells come out +inf; with ``centre`` (bool
+    [H, W, *b]) only those cells are relaxed and the others keep ``v`` (one select either way).
+    Shared by ``bfs_distance``/``fast_distance`` (through ``jacobi_step``) and value iteration.
+    """
+    vp = pad(v, _INF)
+    nb = neighbour
+    g = (lambda x: x) if gamma == 1.0 else (lambda x: jnp.float32(gamma) * x)
+    best = g(select_min(select_min(nb(vp, 0, 1), nb(vp, 0, -1)), select_min(nb(vp, 1, 0), nb(vp, -1, 0)))) + jnp.float32(1.0)
+    left, right = nb(fp, 0, -1), nb(fp, 0, 1)
+    for dy in (1, -1):
+        d = select_min(jnp.where(left, nb(vp, dy, -1), _INF), jnp.where(right, nb(vp, dy, 1), _INF))
+        best = select_min(best, jnp.where(nb(fp, dy, 0), g(d) + jnp.float32(_SQRT2), _INF))
+    if centre is None:
+        return jnp.where(nb(fp, 0, 0), best, _INF)
+    return jnp.where(centre, best, v)
+
+
+def jacobi_step(dist: jax.Array, free: jax.Array) -> jax.Array:
+    """One Bellman–Ford sweep (all 8 moves, all cells at once) of [H, W, *batch] distances."""
+    return jnp.where(free, select_min(dist, relax8(dist, pad(free, False))), _INF)
 
 
 def _ax0_shift(a: jax.Array, off: int, fill) -> jax.Array:
@@ -262,7 +299,7 @@ def _settle(dist: jax.Array, free: jax.Array, max_rounds: int) -> jax.Array:
 
     def j_body(c):
         d, _, it = c
-        new = _jacobi_step(d, free)
+        new = jacobi_step(d, free)
         return new, jnp.any(new < d), it + 1
 
     return jax.lax.while_loop(lambda c: c[1] & (c[2] < h * w), j_body,
@@ -276,7 +313,7 @@ def _goal_dist0(free: jax.Array, goal_cell: jax.Array) -> jax.Array:
 
 
 def fast_distance(free: jax.Array, goal_cell: jax.Array, max_rounds: int = 64) -> jax.Array:
-    """``bfs_distance(free, goal_cell, h * w, diagonal=True)`` — same graph, costs, float32 and
+    """``bfs_distance(free, goal_cell, h * w)`` — same graph, costs, float32 and
     ``inf`` for unreachable cells — in a few raster sweeps instead of one Jacobi sweep per path cell.
 
     Gauss–Seidel: a ``lax.scan`` over rows, alternately downwards and upwards; each row is relaxed
@@ -291,41 +328,33 @@ def fast_distance(free: jax.Array, goal_cell: jax.Array, max_rounds: int = 64) -
 
     jit- and vmap-able (``custom_vmap``): under ``vmap`` the maps are laid out batch-last (each
     row step works on one [W, batch] slab) and a batch stops once its slowest map has settled; on
-    CPU the batch goes in chunks of ~64 maps (``_CPU_CHUNK``), on GPU all at once.
-
-    Measured (thesis-250 held-out maps, ``evaluation.optimal_length``; results bit-identical):
-    2-core CPU, 64 maps 0.34 s vs 3.5 s, 1000 maps 5.6 s vs 59 s; H100, 1000 maps 0.056 s vs
-    0.146 s, but 64 maps 0.026 s vs 0.015 s (too few maps to hide the per-row launches there).
+    CPU the batch goes in chunks of ~64 maps (``_CPU_CHUNK``), on GPU all at once. Timings against
+    value iteration: benchmarks/results/dp_throughput_*.md.
     """
     return _fast_distance_cv(max_rounds)(free, goal_cell)
-
-
-def _settle_batch(free: jax.Array, dist0: jax.Array, max_rounds: int) -> jax.Array:
-    """``_settle`` of a batch [B, H, W], laid out batch-last ([H, W, B]: rows are [W, B] slabs)."""
-    out = _settle(jnp.transpose(dist0, (1, 2, 0)), jnp.transpose(free, (1, 2, 0)), max_rounds)
-    return jnp.transpose(out, (2, 0, 1))
 
 
 _CPU_CHUNK = 64  # maps settled together on CPU: small slabs stay in cache, and a chunk stops with its slowest map
 
 
-def _settle_chunked(free: jax.Array, dist0: jax.Array, max_rounds: int) -> jax.Array:
-    """``_settle_batch`` over chunks of about ``_CPU_CHUNK`` maps, one after another (``lax.map``);
-    ~1.4x faster than one batch of 1000 maps on CPU. Padding maps are all blocked (settle at once)."""
+def _chunked(batch_fn, free: jax.Array, goal_cell: jax.Array, chunk: int, single_fn=None, balanced: bool = True):
+    """``batch_fn(free [B, H, W], goal_cell [B, 2])`` over chunks of at most ``chunk`` maps, one
+    after another (``lax.map``). Padding maps are all blocked (they settle at once); ``balanced``
+    spreads the maps evenly over the chunks (else every chunk holds exactly ``chunk``);
+    ``single_fn(free [H, W], goal_cell [2])`` runs a batch of one in the unbatched layout."""
     b = free.shape[0]
-    n = -(-b // _CPU_CHUNK)
+    if b == 1 and single_fn is not None:
+        return jax.tree.map(lambda x: x[None], single_fn(free[0], goal_cell[0]))
+    n = -(-b // chunk)
     if n == 1:
-        return _settle_batch(free, dist0, max_rounds)
-    size = -(-b // n)
-    pad = n * size - b
-    free = jnp.concatenate([free, jnp.zeros((pad,) + free.shape[1:], bool)])
-    dist0 = jnp.concatenate([dist0, jnp.full((pad,) + dist0.shape[1:], jnp.inf, dist0.dtype)])
-    shape = (n, size) + free.shape[1:]
-    out = jax.lax.map(lambda a: _settle_batch(a[0], a[1], max_rounds), (free.reshape(shape), dist0.reshape(shape)))
-    return out.reshape((n * size,) + free.shape[1:])[:b]
-
-
-_CV_CACHE: dict = {}
+        return batch_fn(free, goal_cell)
+    size = -(-b // n) if balanced else chunk
+    pad_n = n * size - b
+    free = jnp.concatenate([free, jnp.zeros((pad_n,) + free.shape[1:], bool)])
+    goal_cell = jnp.concatenate([goal_cell, jnp.zeros((pad_n, 2), goal_cell.dtype)])
+    out = jax.lax.map(lambda a: batch_fn(a[0], a[1]),
+                      (free.reshape((n, size) + free.shape[1:]), goal_cell.reshape((n, size, 2))))
+    return jax.tree.map(lambda x: x.reshape((n * size,) + x.shape[2:])[:b], out)
 
 
 def broadcast_unbatched(axis_size: int, in_batched, *args):
@@ -333,22 +362,38 @@ def broadcast_unbatched(axis_size: int, in_batched, *args):
     return tuple(a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip(args, in_batched))
 
 
-def _fast_distance_cv(max_rounds: int):
-    """custom_vmap'd (free, goal_cell) -> dist for a static ``max_rounds``."""
-    max_rounds = int(max_rounds)
-    if max_rounds in _CV_CACHE:
-        return _CV_CACHE[max_rounds]
+def batch_last_vmap(single_fn, batch_fn, cpu_chunk: int, balanced: bool = True, one_map_unbatched: bool = False,
+                    n_out: int = 1):
+    """A solver ``(free [H, W], goal_cell [2]) -> out`` that, under ``jax.vmap``, runs
+    ``batch_fn(free [B, H, W], goal_cell [B, 2])`` instead: maps laid out batch-last (every shifted
+    read is a contiguous SIMD vector of maps), in chunks of ``cpu_chunk`` maps on the CPU
+    (``_chunked``; ``balanced``: even chunks, else exactly ``cpu_chunk``; ``one_map_unbatched``: a
+    batch of one runs ``single_fn``) and all at once elsewhere. ``n_out``: number of outputs."""
 
     @jax.custom_batching.custom_vmap
-    def fd(free, goal_cell):
-        return _settle(_goal_dist0(free, goal_cell), free, max_rounds)
+    def fn(free, goal_cell):
+        return single_fn(free, goal_cell)
 
-    @fd.def_vmap
-    def fd_vmap(axis_size, in_batched, free, goal_cell):
+    @fn.def_vmap
+    def fn_vmap(axis_size, in_batched, free, goal_cell):
         free, goal_cell = broadcast_unbatched(axis_size, in_batched, free, goal_cell)
-        dist0 = jax.vmap(_goal_dist0)(free, goal_cell)
-        return jax.lax.platform_dependent(free, dist0, cpu=functools.partial(_settle_chunked, max_rounds=max_rounds),
-                                          default=functools.partial(_settle_batch, max_rounds=max_rounds)), True
+        cpu = functools.partial(_chunked, batch_fn, chunk=cpu_chunk,
+                                single_fn=single_fn if one_map_unbatched else None, balanced=balanced)
+        out = jax.lax.platform_dependent(free, goal_cell, cpu=cpu, default=batch_fn)
+        return out, (True,) * n_out if n_out > 1 else True
 
-    _CV_CACHE[max_rounds] = fd
-    return fd
+    return fn
+
+
+def _settle_batch(free: jax.Array, goal_cell: jax.Array, max_rounds: int) -> jax.Array:
+    """``_settle`` of a batch [B, H, W], laid out batch-last ([H, W, B]: rows are [W, B] slabs)."""
+    dist0 = jax.vmap(_goal_dist0)(free, goal_cell)
+    out = _settle(jnp.transpose(dist0, (1, 2, 0)), jnp.transpose(free, (1, 2, 0)), max_rounds)
+    return jnp.transpose(out, (2, 0, 1))
+
+
+@functools.lru_cache(maxsize=None)
+def _fast_distance_cv(max_rounds: int):
+    """custom_vmap'd (free, goal_cell) -> dist for a static ``max_rounds``."""
+    return batch_last_vmap(lambda f, g: _settle(_goal_dist0(f, g), f, max_rounds),
+                           functools.partial(_settle_batch, max_rounds=max_rounds), _CPU_CHUNK)

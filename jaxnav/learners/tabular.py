@@ -45,13 +45,14 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-import jaxnav
-from jaxnav.algos.common import need
-from jaxnav.algos.td import TDConfig, TDLearner
+from jaxnav.types import NUM_ACTIONS, NUM_RAYS
+from jaxnav.checks import require_option as need
+from jaxnav.learners.common import train_fn
+from jaxnav.learners.td import TDConfig, TDLearner
 
 RAY_GROUPS = ((0,), (1,), (8,), (2,), (7,), (3, 4, 5, 6))
 GROUP_NAMES = ("front", "front-left", "front-right", "left", "right", "rear")
-N_SECTORS = jaxnav.NUM_RAYS  # V takes 9 values
+N_SECTORS = NUM_RAYS  # V takes 9 values
 
 
 @dataclass(frozen=True)
@@ -87,15 +88,15 @@ def normalized_edges(bin_edges, step_length: float, max_range: float) -> tuple[f
 
 def discretize(obs: jax.Array, edges: tuple[float, ...]) -> jax.Array:
     """State index of each observation (module docstring). obs [..., 20] -> int32 [...]."""
-    d = obs[..., :jaxnav.NUM_RAYS]
+    d = obs[..., :NUM_RAYS]
     sectors = jnp.stack([jnp.min(d[..., list(g)], axis=-1) for g in RAY_GROUPS], axis=-1)  # [..., 6]
     bins = jnp.sum(sectors[..., None] >= jnp.asarray(edges, d.dtype), axis=-1).astype(jnp.int32)  # 0..B-1
     n_bins = len(edges) + 1
     s = jnp.zeros(bins.shape[:-1], jnp.int32)
     for k in range(len(RAY_GROUPS)):
         s = s * n_bins + bins[..., k]
-    v = jnp.clip(jnp.round(obs[..., jaxnav.NUM_RAYS] * (N_SECTORS - 1)), 0, N_SECTORS - 1).astype(jnp.int32)
-    i = (obs[..., jaxnav.NUM_RAYS + 1] > 0.5).astype(jnp.int32)
+    v = jnp.clip(jnp.round(obs[..., NUM_RAYS] * (N_SECTORS - 1)), 0, N_SECTORS - 1).astype(jnp.int32)
+    i = (obs[..., NUM_RAYS + 1] > 0.5).astype(jnp.int32)
     return (s * N_SECTORS + v) * 2 + i
 
 
@@ -145,14 +146,14 @@ class QLearning(TDLearner):
     name = "qlearning"
     on_policy = False
 
-    def __init__(self, config: TabularConfig, env_overrides: dict | None = None):
-        super().__init__(config, env_overrides)
+    def __init__(self, config: TabularConfig, env, env_params):
+        super().__init__(config, env, env_params)
         p = self.env_params
         self.edges = normalized_edges(config.bin_edges, p.step_length, p.max_range)
         self.n_states = num_states(len(config.bin_edges) + 1)
 
     def init_params(self, key):
-        shape = (self.n_states, jaxnav.NUM_ACTIONS)
+        shape = (self.n_states, NUM_ACTIONS)
         return jax.random.uniform(key, shape, jnp.float32, 0.0, 1.0) * self.config.q_init_noise
 
     def states(self, obs):
@@ -184,3 +185,12 @@ def sarsa_defaults(**overrides) -> TabularConfig:
     """The configuration ``python train.py --algo sarsa`` starts from (docs/DESIGN.md)."""
     return qlearning_defaults(**overrides)
 
+
+def make_train(config: TabularConfig, env, env_params):
+    """PureJaxRL-style ``train(key) -> (TDState, metrics per update step)`` of tabular Q-learning."""
+    return train_fn(QLearning(config, env, env_params))
+
+
+def make_train_sarsa(config: TabularConfig, env, env_params):
+    """``train(key) -> (TDState, metrics per update step)`` of tabular SARSA."""
+    return train_fn(Sarsa(config, env, env_params))

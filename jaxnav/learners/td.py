@@ -31,8 +31,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-import jaxnav
-from jaxnav.algos.common import LearnerConfig, ParallelEnvs, need, train_fn
+from jaxnav.sensors import require_thesis_rays
+from jaxnav.types import EnvState
+from jaxnav.checks import require_option as need
+from jaxnav.learners.common import LearnerConfig, ParallelEnvs
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,7 @@ def sarsa_td(q_sa, reward, discount, q_next, a_next):
 @struct.dataclass
 class TDState:
     params: jax.Array  # the table [S, A] or the weights [F]
-    env_state: jaxnav.EnvState  # batched [N]
+    env_state: EnvState  # batched [N]
     obs: jax.Array  # [N, 20]
     action: jax.Array  # int32 [N]: the action each robot executes next (SARSA's carried a'; Q-learning ignores it)
     key: jax.Array
@@ -81,14 +83,9 @@ class TDLearner(ParallelEnvs):
     on_policy = False  # True: bootstrap from the behaviour policy's a' (SARSA)
     batched_fields = ("env_state", "obs", "action", "ep_return")  # per-robot leaves (jaxnav/run/sharding.py)
 
-    def __init__(self, config: TDConfig, env_overrides: dict | None = None):
-        self.config = config.validate()
-        self._make_env(config, env_overrides)
-        p = self.env_params
-        if p.num_rays != jaxnav.NUM_RAYS or p.ray_fov_deg != 360.0:
-            raise ValueError(f"num_rays={p.num_rays}, ray_fov_deg={p.ray_fov_deg}: the {self.name} state features "
-                             f"assume the thesis's {jaxnav.NUM_RAYS} rays 40° apart (allowed: num_rays="
-                             f"{jaxnav.NUM_RAYS}, ray_fov_deg=360)")
+    def __init__(self, config: TDConfig, env, env_params):
+        self._bind(config, env, env_params)
+        require_thesis_rays(self.env_params, f"the {self.name} learner (its state features)")
 
     def step_size(self, t):
         """β at update ``t``: linear from ``beta`` to ``beta_end`` over ``num_updates``."""
@@ -156,7 +153,3 @@ class TDLearner(ParallelEnvs):
                         episodes=episodes, ep_return=ep_return)
         return rs, metrics
 
-
-def make_train(cls, config: TDConfig, env_overrides: dict | None = None):
-    """``train(key) -> (TDState, metrics per update step)`` of learner class ``cls``."""
-    return train_fn(cls(config, env_overrides))

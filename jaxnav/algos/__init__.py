@@ -1,1 +1,0 @@
-"""Learners and planners, each ``make_train(config) -> train(key)`` (PureJaxRL style)."""

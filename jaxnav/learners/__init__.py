@@ -1,0 +1,6 @@
+"""Model-free learners (ARCHITECTURE.md), each ``make_train(config, env, env_params) -> train(key)``.
+
+``nnql`` (the thesis's neural-network Q-learning), ``tabular`` (Q-learning, SARSA) and
+``linear_sarsa`` on the shared ``td`` loop; ``common`` holds what they all share. The driver
+(``jaxnav.run.build``) builds the env from a config and hands it in.
+"""
