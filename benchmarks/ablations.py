@@ -9,21 +9,19 @@ the training episodes that ended in each of 20 equal windows of the run, average
 episode a success from the start). Across seeds: mean and a 95% t-interval (t_{0.975, n-1}).
 Wall time: the vmapped training call of all seeds, compile excluded (reported apart).
 
-    PYTHONPATH=. python benchmarks/ablations.py --quick          # reduced grid, < 10 min on 2 CPU cores
-    PYTHONPATH=. python benchmarks/ablations.py                  # the whole grid (a GPU is best)
-    PYTHONPATH=. python benchmarks/ablations.py --only baseline thesis_reward hidden8
+    python -m benchmarks.ablations --quick          # reduced grid and budget
+    python -m benchmarks.ablations                  # the whole grid (a GPU is best)
+    python -m benchmarks.ablations --only baseline thesis_reward hidden8
 """
 from __future__ import annotations
 
 import argparse
 import math
 import os
-import shlex
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchmarks import common
 
 # name -> (what changes, NNQLConfig overrides, env overrides)
 VARIANTS = {
@@ -61,14 +59,15 @@ def t_interval(x):
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m benchmarks.ablations", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="thesis-250")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--n-envs", type=int, default=None, help="robots per seed (default: train.py's 1024; quick 256)")
     p.add_argument("--num-updates", type=int, default=None, help="updates per seed (default: train.py's; quick 1000)")
     p.add_argument("--maps", type=int, default=None, help="held-out maps per seed (default 1000; quick 200)")
     p.add_argument("--only", nargs="+", default=None, choices=sorted(VARIANTS), help="variants to run")
-    p.add_argument("--quick", action="store_true", help=f"reduced grid {QUICK} and budget (< 10 min on 2 CPU cores)")
+    p.add_argument("--quick", action="store_true", help=f"reduced grid {QUICK} and budget")
     p.add_argument("--name", default=None, help="result file stem (default ablations or ablations_quick)")
     p.add_argument("--no-save", action="store_true")
     p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
@@ -132,8 +131,7 @@ def main(argv=None) -> int:
         outs = jax.tree.map(np.asarray, outs)
         if l_opt is None:
             m0 = jax.tree.map(lambda x: x[0], maps)
-            l_opt = np.asarray(jax.jit(jax.vmap(lambda mm: evaluation.optimal_length(mm, params.resolution,
-                                                                                      params.robot_radius)))(m0))
+            l_opt = np.asarray(common.optimal_lengths(params)(m0))
         eval_s = time.time() - t0
         succ, spl, coll = [], [], []
         for s in range(args.seeds):
@@ -167,7 +165,6 @@ def report(args, rows, argv, wall_s: float, final: bool = True, notes: str = "")
     run cut short keeps every variant it finished."""
     import numpy as np
 
-    import _machine
     from jaxnav import viewer
 
     def ci(v):
@@ -190,15 +187,15 @@ def report(args, rows, argv, wall_s: float, final: bool = True, notes: str = "")
     if args.no_save:
         return
     x = np.linspace(0.05, 1.0, 20) * args.n_envs * args.num_updates
-    fig = os.path.join(_machine.RESULTS_DIR, f"{args.name}_{_machine.device_tag()}_curves.png")
+    fig = os.path.join(common.RESULTS_DIR, f"{args.name}_{common.device_tag()}_curves.png")
     viewer.plot_curves_png(fig, x, {r["variant"]: np.asarray(r["curve"]) for r in rows}, "env steps per seed",
                            "training-episode success rate",
                            title=f"NNQL ablations: learning curves (mean of {args.seeds} seeds)")
-    meta = {"command": "python benchmarks/ablations.py " + shlex.join(argv if argv is not None else sys.argv[1:]),
+    meta = {"command": common.command("ablations", argv),
             "seeds": args.seeds, "n_envs": args.n_envs, "num_updates": args.num_updates, "maps": args.maps,
             "env": args.env, "total_wall_s": round(wall_s, 1), "complete": final,
             "notes": f"Learning curves: {os.path.basename(fig)}" + (f". {notes}" if notes else "")}
-    paths = _machine.save_results(args.name, rows, meta, md + f"\n\n![curves]({os.path.basename(fig)})\n")
+    paths = common.save_results(args.name, rows, meta, md + f"\n\n![curves]({os.path.basename(fig)})\n")
     if final:
         print(paths)
 

@@ -1,6 +1,6 @@
 """Classical learners against NNQL on the same held-out maps (issue: the classical family).
 
-Trains each learner with its ``python train.py --algo NAME`` defaults (``jaxnav.run.trainer.ALGOS``;
+Trains each learner with its ``python train.py --algo NAME`` defaults (``jaxnav.run.build.ALGOS``;
 ``--scale`` multiplies every budget) through the shared trainer — the same jitted chunks,
 map refreshes and Orbax checkpoints as ``train.py`` — then evaluates the greedy policy (with the
 safe-state rule) on the same seeded held-out maps (``evaluation.heldout_keys``, 1000 by
@@ -9,34 +9,32 @@ success / collision / timeout with 95% Wilson intervals, SPL (against ``evaluati
 path length of the successful episodes, train wall time (compile and checkpoints included) and
 env steps.
 
-    python benchmarks/classical.py                       # all four, train.py defaults (2-core CPU: ~25 min)
-    python benchmarks/classical.py --scale 0.1 --n-maps 100 --no-save   # smoke test
+    python -m benchmarks.classical                       # all four, train.py defaults
+    python -m benchmarks.classical --scale 0.1 --n-maps 100 --no-save   # smoke test
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import os
-import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-import _machine  # noqa: E402
-from jaxnav import evaluation  # noqa: E402
-from jaxnav.run import trainer  # noqa: E402
+from benchmarks import common
+from jaxnav import evaluation
+from jaxnav.run import trainer
+from jaxnav.run.build import ALGOS
 
 DEFAULT_ALGOS = ("qlearning", "sarsa", "linear_sarsa", "nnql")
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--algos", nargs="+", default=list(DEFAULT_ALGOS), choices=sorted(trainer.ALGOS))
+    p = argparse.ArgumentParser(prog="python -m benchmarks.classical", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algos", nargs="+", default=list(DEFAULT_ALGOS), choices=sorted(ALGOS))
     p.add_argument("--env", default=None, help="env profile for every learner (default: each one's train.py default)")
     p.add_argument("--scale", type=float, default=1.0, help="multiplies num_updates and maps_refresh_every")
     p.add_argument("--n-maps", type=int, default=1000, help="held-out maps")
@@ -50,7 +48,7 @@ def parse_args(argv=None):
 
 
 def config_for(name: str, scale: float, env: str | None):
-    _, _, defaults = trainer.ALGOS[name]
+    _, _, defaults = ALGOS[name]
     cfg = defaults()
     over = {"num_updates": max(1, round(cfg.num_updates * scale))}
     if cfg.maps_refresh_every:
@@ -103,8 +101,7 @@ def table(rows) -> str:
 def main(argv=None):
     args = parse_args(argv)
     rows = []
-    meta = {"command": "python benchmarks/classical.py " + " ".join(sys.argv[1:] if argv is None else argv),
-            "args": vars(args)}
+    meta = {"command": common.command("classical", argv), "args": vars(args)}
     for name in args.algos:
         rows.append(bench_one(name, args))
         md = table(rows)
@@ -118,7 +115,7 @@ def main(argv=None):
                      "(tabular), weights (linear) or network parameters (NNQL).",
                      "The CPU was shared with other jobs while this ran (load average above): wall times are "
                      "inflated several-fold and the load changed between rows, so they compare only roughly."]
-            _machine.save_results(args.name, rows, dict(meta, complete=len(rows) == len(args.algos), notes=notes), md)
+            common.save_results(args.name, rows, dict(meta, complete=len(rows) == len(args.algos), notes=notes), md)
     print(table(rows))
     return rows
 

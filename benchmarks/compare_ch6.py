@@ -16,27 +16,26 @@ Learners come from ``--runs NAME=RUN_DIR`` (train.py run folders); a learner wit
 is trained first with its ``python train.py --algo NAME`` defaults into ``--train-dir/NAME``
 (reused when it already holds a complete checkpoint).
 
-    PYTHONPATH=. python benchmarks/compare_ch6.py                     # 1000 maps, trains what is missing
-    PYTHONPATH=. python benchmarks/compare_ch6.py --maps 200 --runs nnql=runs/default
+    python -m benchmarks.compare_ch6                     # 1000 maps, trains what is missing
+    python -m benchmarks.compare_ch6 --maps 200 --runs nnql=runs/default
 """
 from __future__ import annotations
 
 import argparse
 import os
-import shlex
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchmarks import common
 
 LEARNERS = ("nnql", "qlearning", "sarsa", "linear_sarsa")
 PLANNERS = ("value_iteration", "pso", "thermal")
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m benchmarks.compare_ch6", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--maps", type=int, default=1000, help="held-out maps per scenario")
     p.add_argument("--batch", type=int, default=250, help="maps per jitted call")
     p.add_argument("--seed", type=int, default=0, help="held-out map seed")
@@ -55,17 +54,18 @@ def load_learner(name: str, run_dir: Path | None, train_dir: Path):
     import dataclasses
 
     from jaxnav.run import checkpoint, trainer
+    from jaxnav.run.build import ALGOS, make_learner
 
     if run_dir is None:
         run_dir = train_dir / name
         if not checkpoint.complete_steps(run_dir / "checkpoints"):
-            _, _, defaults = trainer.ALGOS[name]
+            _, _, defaults = ALGOS[name]
             print(f"training {name} with its train.py defaults into {run_dir} ...", flush=True)
             t0 = time.time()
             trainer.train(run_dir, name, dataclasses.asdict(defaults()), seed=0, progress=False, devices=1)
             print(f"  trained in {time.time() - t0:.0f} s", flush=True)
     step, meta = checkpoint.read_meta(run_dir / "checkpoints")
-    algo = trainer.make_algo(meta["algo"], meta["config"])
+    algo = make_learner(meta["algo"], meta["config"])
     rs, meta = checkpoint.restore(run_dir / "checkpoints", trainer.abstract_state(algo), step)
     return algo, rs.params, {"run": str(run_dir), "step": step, "env_steps": meta.get("env_steps"),
                              "train_wall_s": meta.get("wall_time")}
@@ -106,7 +106,7 @@ def main(argv=None) -> int:
     for scen in args.scenarios:
         env, params = jaxnav.make("thesis-250" if scen == "static" else "thesis-250-dynamic")
         reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-        lopt_fn = jax.jit(jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution, params.robot_radius)))
+        lopt_fn = common.optimal_lengths(params)
         batches = []
         t0 = time.time()
         for i in range(0, args.maps, args.batch):
@@ -198,21 +198,20 @@ def table(args, rows) -> str:
 
 def save(args, rows, learners, md: str):
     """Table, bar chart and JSON of the rows so far (rewritten after each scenario)."""
-    import _machine
     from jaxnav import viewer
 
     scen_done = list(dict.fromkeys(r["scenario"] for r in rows))
-    fig = os.path.join(_machine.RESULTS_DIR, f"{args.name}_{_machine.device_tag()}.png")
+    fig = os.path.join(common.RESULTS_DIR, f"{args.name}_{common.device_tag()}.png")
     cats = list(dict.fromkeys(r["method"] for r in rows))
     series = {f"{s} success": [next(r["success"]["rate"] for r in rows if r["method"] == c and r["scenario"] == s)
                                for c in cats] for s in scen_done}
     series.update({f"{s} SPL": [next(r["spl"]["mean"] for r in rows if r["method"] == c and r["scenario"] == s)
                                 for c in cats] for s in scen_done})
     viewer.bar_chart_png(fig, cats, series, "rate / SPL", title="Chapter 6: learners vs planners, same held-out maps")
-    meta = {"command": "python benchmarks/compare_ch6.py " + shlex.join(args.argv),
+    meta = {"command": common.command("compare_ch6", args.argv),
             "notes": f"Bar chart: {os.path.basename(fig)}. Learner checkpoints: "
                      + "; ".join(f"{k}: {v[2]}" for k, v in learners.items())}
-    print(_machine.save_results(args.name, rows, meta, md + f"\n\n![chart]({os.path.basename(fig)})\n"))
+    print(common.save_results(args.name, rows, meta, md + f"\n\n![chart]({os.path.basename(fig)})\n"))
 
 
 if __name__ == "__main__":

@@ -16,27 +16,23 @@ round trip, ``evaluation.rollout``): its success rate and SPL go into the notes 
 
 Needs only jax, flax and numpy (and jaxnav); runs unchanged on a GPU.
 
-    PYTHONPATH=. python benchmarks/dp_throughput.py                     # CPU defaults, saves results
-    PYTHONPATH=. python benchmarks/dp_throughput.py --batch-sizes 1 8 32 128 512 1024   # e.g. on a GPU
-    PYTHONPATH=. python benchmarks/dp_throughput.py --quick             # smoke test, no files
+    python -m benchmarks.dp_throughput                     # CPU defaults, saves results
+    python -m benchmarks.dp_throughput --batch-sizes 1 8 32 128 512 1024   # e.g. on a GPU
+    python -m benchmarks.dp_throughput --quick             # smoke test, no files
 """
 from __future__ import annotations
 
 import argparse
-import os
-import shlex
 import statistics
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from _machine import add_output_args, wants_files  # noqa: E402
+from benchmarks import common
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description="Value / policy iteration maps/s on thesis-250 maps.",
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.dp_throughput", description="Value / policy iteration maps/s on thesis-250 maps.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--profile", default="thesis-250", help="env profile whose maps are solved")
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 8, 32, 128], help="maps per call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per row (best and median reported)")
@@ -50,7 +46,7 @@ def parse_args(argv=None):
     p.add_argument("--planner-maps", type=int, default=200,
                    help="held-out maps the VI planner drives on (one way and round trip; 0 = skip)")
     p.add_argument("--seed", type=int, default=0, help="seed of the maps")
-    add_output_args(p, "dp_throughput", "smoke test: batches 1 8, 1 repeat, no PI, no files")
+    common.add_output_args(p, "dp_throughput", "smoke test: batches 1 8, 1 repeat, no PI, no files")
     args = p.parse_args(argv)
     if args.quick:
         args.batch_sizes = [b for b in args.batch_sizes if b <= 8] or [1, 8]
@@ -72,8 +68,6 @@ def draw_grids(profile: str, n: int, seed: int):
     import jaxnav
     from jaxnav import evaluation
     from jaxnav.grid import planning_grid
-    from jaxnav.planners import dp
-    from jaxnav.planners.vi_planner import VIPlanner
 
     env, params = jaxnav.make(profile)
     keys = evaluation.heldout_keys(seed, n)
@@ -96,7 +90,7 @@ def planner_eval(profile: str, n: int, seed: int, round_trip: bool) -> dict:
 
     import jaxnav
     from jaxnav import evaluation
-    from jaxnav.planners import dp
+    from jaxnav.planners.vi_planner import VIPlanner
 
     env, params = jaxnav.make(profile)
     if round_trip:
@@ -149,11 +143,10 @@ def main(argv=None):
     import jax.numpy as jnp
     import numpy as np
 
-    from _machine import describe, save_results
-    from jaxnav.planners import dp
     from jaxnav.grid import fast_distance
+    from jaxnav.planners import dp
 
-    load_start = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
+    load_start = common.loadavg()
     backend = jax.default_backend()
     dev_kind = getattr(jax.devices()[0], "device_kind", "cpu")
     n_max = max(args.batch_sizes + [args.slip_batch if args.slip > 0 else 0, args.pi_batch])
@@ -203,12 +196,11 @@ def main(argv=None):
                   f"{100 * r['collision']['rate']:.1f}%, SPL {r['spl']['mean']:.3f} "
                   f"[{r['spl']['ci95'][0]:.3f}, {r['spl']['ci95'][1]:.3f}] ({r['wall_time_s']:.0f} s incl. compile)"
                   for k, r in planner.items()]
-        if not wants_files(args):
+        if not common.wants_files(args):
             return table, None
         meta = {
-            "command": "python benchmarks/dp_throughput.py " + " ".join(
-                shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])),
-            "complete": final, "args": dict(vars(args)), "machine": describe(), "loadavg_at_start": load_start,
+            "command": common.command("dp_throughput", argv),
+            "complete": final, "args": dict(vars(args)), "machine": common.describe(), "loadavg_at_start": load_start,
             "maps": {"profile": args.profile, "n": n_max, "shape": [h, w], "draw_s": draw_s},
             "notes": [
                 "maps/s = B / wall time of one jitted call that solves B maps to convergence (best and median "
@@ -224,7 +216,7 @@ def main(argv=None):
             ],
             "planner": planner,
         }
-        return table, save_results(args.name, rows, meta, table, results_dir=args.results_dir)
+        return table, common.save_results(args.name, rows, meta, table, results_dir=args.results_dir)
 
     for b in sorted(set(args.batch_sizes)):
         fb, gb = free[:b], goal[:b]
@@ -275,10 +267,7 @@ def main(argv=None):
             report(False)
 
     table, paths = report(True)
-    print()
-    print(table)
-    if paths:
-        print("\nwrote " + ", ".join(paths))
+    common.print_table(table, paths)
     return rows
 
 

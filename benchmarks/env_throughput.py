@@ -1,11 +1,12 @@
 """Raw env throughput: steps/s of ``jax.jit(lax.scan(jax.vmap(env.step)))`` with random actions.
 
 For each number of envs N, one timed call runs ``--steps`` steps of N envs inside one jitted
-``lax.scan``. Each scan step splits its key into N per-env keys (``jax.random.split(k, N)``, as
-a real rollout does); every env splits its key into an action key (uniform random action of the
-8) and the ``env.step`` key. The observations and rewards are folded into a per-env checksum
-carried by the scan, so XLA cannot drop the ray casts as dead code (a real rollout feeds the
-observation to a policy). The env state is donated, so only one copy of it lives on the device.
+``lax.scan`` (``common.make_rollout``). Each scan step splits its key into N per-env keys
+(``jax.random.split(k, N)``, as a real rollout does); every env splits its key into an action
+key (uniform random action of the 8) and the ``env.step`` key. The observations and rewards are
+folded into a per-env checksum carried by the scan, so XLA cannot drop the ray casts as dead code
+(a real rollout feeds the observation to a policy). The env state is donated, so only one copy
+of it lives on the device.
 
 Reported per (profile, raycast, N): best and median steps/s over ``--repeats`` timed calls;
 the first call of the jitted function (compile + run) and, apart, ``lower`` and ``compile`` of
@@ -20,21 +21,16 @@ an env holds). The two ray casters share the maps; each gets its own cached rese
 Targets (the issue): thesis-250 at N=4096 >= 1e6 steps/s on the project's 2-core CPU;
 >= 2e8 steps/s at the best N on one H100.
 
-    PYTHONPATH=. python benchmarks/env_throughput.py                  # full grid, saves results
-    PYTHONPATH=. python benchmarks/env_throughput.py --quick          # smoke test, no files
+    python -m benchmarks.env_throughput                  # full grid, saves results
+    python -m benchmarks.env_throughput --quick          # smoke test, no files
 """
 from __future__ import annotations
 
 import argparse
 import os
-import shlex
-import statistics
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from _machine import add_output_args, wants_files  # noqa: E402
+from benchmarks import common
 
 CPU_TARGET = 1_000_000  # steps/s, thesis-250 at N=4096, 2-core CPU
 CPU_TARGET_N = 4096
@@ -44,6 +40,7 @@ GPU_EXTRA_N = (65536, 131072, 262144)
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(
+        prog="python -m benchmarks.env_throughput",
         description="Raw env steps/s of jit(scan(vmap(env.step))) with random per-env actions.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--profile", default="thesis-250", help="env profile (jaxnav.PROFILES) or scene:PATH")
@@ -57,7 +54,7 @@ def parse_args(argv=None):
     p.add_argument("--reset-chunk", type=int, default=4096, help="envs per jitted reset call when drawing maps")
     p.add_argument("--mem-fraction", type=float, default=0.9,
                    help="skip N whose estimated footprint (2 x state) exceeds this fraction of device memory")
-    add_output_args(p, "env_throughput", "smoke test: N 1 64 1024, 20 steps, 1 repeat, no result files (unless --save)")
+    common.add_output_args(p, "env_throughput", "smoke test: N 1 64 1024, 20 steps, 1 repeat, no result files (unless --save)")
     p.add_argument("--cpu-devices", type=int, default=1,
                    help="split the CPU into this many XLA devices and shard the env batch over them "
                         "(XLA runs one program per device on its own thread: the way to use every core)")
@@ -68,113 +65,6 @@ def parse_args(argv=None):
         args.steps, args.repeats = min(args.steps, 20), 1
     args.explicit_n = args.n_envs is not None
     return args
-
-
-def tree_bytes(tree) -> int:
-    import jax
-
-    return sum(int(x.nbytes) for x in jax.tree.leaves(tree))
-
-
-def draw_pool(env, params, n: int, chunk: int, seed: int = 0):
-    """``n`` env states from ``env.reset`` (one jit, called per chunk)."""
-    import jax
-    import jax.numpy as jnp
-
-    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    chunk = min(chunk, n)
-    parts = []
-    for i in range(0, n, chunk):
-        k = keys[i:i + chunk]
-        if k.shape[0] < chunk:  # pad the last chunk to the compiled shape
-            k = jnp.concatenate([k, keys[:chunk - k.shape[0]]])
-        _, st = reset(k, params)
-        parts.append(st)
-    jax.block_until_ready(parts)
-    pool = jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *parts) if len(parts) > 1 else parts[0]
-    return jax.block_until_ready(pool)
-
-
-def states_for(pool, n: int, env, params, recompute_obs: bool):
-    """A fresh (donatable) batch of ``n`` states: the pool's first ``n``, tiled beyond the pool."""
-    import jax
-    import jax.numpy as jnp
-
-    p = jax.tree.leaves(pool)[0].shape[0]
-    if n <= p:
-        st = jax.tree.map(lambda x: jnp.array(x[:n], copy=True), pool)
-    else:
-        reps = -(-n // p)
-        st = jax.tree.map(lambda x: jnp.tile(x, (reps,) + (1,) * (x.ndim - 1))[:n], pool)
-    if recompute_obs:  # this ray caster's own cached reset observation
-        obs = jax.jit(jax.vmap(env.observation, in_axes=(0, 0, None)))(
-            jax.random.split(jax.random.PRNGKey(7), n), st, params)
-        st = st.replace(reset_obs=obs)
-    return jax.block_until_ready(st)
-
-
-def batch_sharding(n: int):
-    """NamedSharding of the env batch over all devices (None on one device or if n doesn't divide)."""
-    import jax
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    devs = jax.devices()
-    if len(devs) == 1 or n % len(devs):
-        return None
-    return NamedSharding(Mesh(devs, ("batch",)), PartitionSpec("batch"))
-
-
-def make_rollout(env, params, n: int, steps: int):
-    import jax
-    import jax.numpy as jnp
-    from jaxnav.types import NUM_ACTIONS
-
-    sharding = batch_sharding(n)
-    shard = (lambda x: jax.lax.with_sharding_constraint(x, sharding)) if sharding is not None else (lambda x: x)
-
-    def env_step(k, s):
-        ka, ks = jax.random.split(k)
-        a = jax.random.randint(ka, (), 0, NUM_ACTIONS)
-        obs, s, r, term, trunc, _ = env.step(ks, s, a, params)
-        return s, obs.sum() + r, (term | trunc).astype(jnp.int32)
-
-    vstep = jax.vmap(env_step)
-
-    def rollout(state, key):
-        def body(carry, k):
-            s, acc, done = carry
-            s, c, d = vstep(shard(jax.random.split(k, n)), s)
-            return (s, acc + c, done + d), None
-
-        init = (state, jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32))
-        (state, acc, done), _ = jax.lax.scan(body, init, jax.random.split(key, steps))
-        return state, acc, done
-
-    return jax.jit(rollout, donate_argnums=0)
-
-
-def time_calls(roll, state, key, repeats: int):
-    """One first call of ``roll`` (compile, if not yet, + run), then ``repeats`` timed calls, each
-    on the state the last one returned (donated). Returns (first call s, [timed call s], episodes
-    ended over all calls); raises if the observation checksum went non-finite."""
-    import jax
-    import jax.numpy as jnp
-
-    t0 = time.perf_counter()
-    state, acc, done = roll(state, key)
-    jax.block_until_ready((state, acc, done))
-    first = time.perf_counter() - t0
-    times, total_done = [], int(done.sum())
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        state, acc, done = roll(state, jax.random.PRNGKey(100 + i))
-        jax.block_until_ready((state, acc, done))
-        times.append(time.perf_counter() - t0)
-        total_done += int(done.sum())
-    if not bool(jnp.isfinite(acc).all()):
-        raise FloatingPointError("non-finite observation checksum")
-    return first, times, total_done
 
 
 def device_memory_limit():
@@ -189,35 +79,25 @@ def device_memory_limit():
 def measure(env, params, pool, n: int, steps: int, repeats: int, recompute_obs: bool) -> dict:
     import jax
 
-    state = states_for(pool, n, env, params, recompute_obs)
-    sharding = batch_sharding(n)
+    state = common.states_for(pool, n, env, params, recompute_obs)
+    sharding = common.batch_sharding(n)
     if sharding is not None:
         state = jax.device_put(state, sharding)
-    state_bytes = tree_bytes(state)
-    roll = make_rollout(env, params, n, steps)
+    state_bytes = common.tree_bytes(state)
+    roll = common.make_rollout(env, params, n, steps)
     key = jax.random.PRNGKey(1)
 
     # AOT path on a fresh (uncached) copy of the same rollout: lowering and XLA compile apart.
     t_a = time.perf_counter()
-    lowered = make_rollout(env, params, n, steps).lower(state, key)
+    lowered = common.make_rollout(env, params, n, steps).lower(state, key)
     t_b = time.perf_counter()
     lowered.compile()
     t_c = time.perf_counter()
     del lowered
 
-    first, times, total_done = time_calls(roll, state, key, repeats)
-    best, med = min(times), statistics.median(times)
-    return {
-        "status": "ok", "n_envs": n, "steps_per_call": steps, "repeats": repeats,
-        "best_s": best, "median_s": med,
-        "steps_per_s_best": n * steps / best, "steps_per_s_median": n * steps / med,
-        "first_call_s": first, "lower_s": t_b - t_a, "compile_s": t_c - t_b,
-        "state_bytes_per_env": state_bytes / n, "episodes_ended": total_done,
-    }
-
-
-def fmt_rate(x: float) -> str:
-    return f"{x:,.0f}"
+    first, times, total_done = common.time_calls(roll, state, key, repeats)
+    return {**common.rate_row(n, steps, repeats, times, first, t_b - t_a, t_c - t_b),
+            "state_bytes_per_env": state_bytes / n, "episodes_ended": total_done}
 
 
 def markdown_table(rows: list[dict]) -> str:
@@ -230,8 +110,9 @@ def markdown_table(rows: list[dict]) -> str:
                          f"{r.get('state_bytes_per_env', 0) / 1000:.1f} |")
             continue
         lines.append(
-            f"| {r['profile']} | {r['raycast']} | {r.get('devices', 1)} | {r['n_envs']} | {fmt_rate(r['steps_per_s_best'])} "
-            f"| {fmt_rate(r['steps_per_s_median'])} | {r['first_call_s']:.2f} | {r['lower_s']:.2f} "
+            f"| {r['profile']} | {r['raycast']} | {r.get('devices', 1)} | {r['n_envs']} "
+            f"| {common.fmt_rate(r['steps_per_s_best'])} | {common.fmt_rate(r['steps_per_s_median'])} "
+            f"| {r['first_call_s']:.2f} | {r['lower_s']:.2f} "
             f"| {r['compile_s']:.2f} | {r['state_bytes_per_env'] / 1000:.1f} |")
     return "\n".join(lines)
 
@@ -251,16 +132,16 @@ def target_lines(rows: list[dict], profile: str, backend: str, device_kind: str,
                 out.append(f"CPU target ({rc}): N={CPU_TARGET_N} not measured")
                 continue
             v = at[0]["steps_per_s_best"]
-            out.append(f"CPU target ({rc}, N={CPU_TARGET_N}, >= {fmt_rate(CPU_TARGET)} steps/s): "
-                       f"{fmt_rate(v)} -> {'MET' if v >= CPU_TARGET else 'NOT MET'}{note}")
+            out.append(f"CPU target ({rc}, N={CPU_TARGET_N}, >= {common.fmt_rate(CPU_TARGET)} steps/s): "
+                       f"{common.fmt_rate(v)} -> {'MET' if v >= CPU_TARGET else 'NOT MET'}{note}")
     else:
         note = "" if "H100" in device_kind else f" (target set for one H100; this device is {device_kind})"
         for rc in sorted({r["raycast"] for r in ok}):
             rr = [r for r in ok if r["raycast"] == rc]
             b = max(rr, key=lambda r: r["steps_per_s_best"])
             v = b["steps_per_s_best"]
-            out.append(f"GPU target ({rc}, best N={b['n_envs']}, >= {fmt_rate(GPU_TARGET)} steps/s): "
-                       f"{fmt_rate(v)} -> {'MET' if v >= GPU_TARGET else 'NOT MET'} "
+            out.append(f"GPU target ({rc}, best N={b['n_envs']}, >= {common.fmt_rate(GPU_TARGET)} steps/s): "
+                       f"{common.fmt_rate(v)} -> {'MET' if v >= GPU_TARGET else 'NOT MET'} "
                        f"({v / GPU_TARGET:.1%} of target){note}")
     return out
 
@@ -273,7 +154,6 @@ def main(argv=None):
     import jax
 
     import jaxnav
-    from _machine import describe, save_results
 
     backend = jax.default_backend()
     dev_kind = getattr(jax.devices()[0], "device_kind", "cpu")
@@ -288,22 +168,21 @@ def main(argv=None):
     env0, params = jaxnav.make(args.profile, raycast=raycasts[0])
     pool_n = min(max(n_list), args.map_pool)
     t0 = time.perf_counter()
-    pool = draw_pool(env0, params, pool_n, args.reset_chunk)
+    pool = common.draw_pool(env0, params, pool_n, args.reset_chunk)
     reset_s = time.perf_counter() - t0
-    per_env = tree_bytes(pool) / pool_n
+    per_env = common.tree_bytes(pool) / pool_n
     print(f"drew {pool_n} maps in {reset_s:.1f} s (reset, incl. compile); EnvState {per_env / 1000:.1f} KB/env",
           flush=True)
     mem_limit = device_memory_limit()
 
-    save = wants_files(args)
-    load_start = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
-    command = "python benchmarks/env_throughput.py " + " ".join(
-        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    save = common.wants_files(args)
+    load_start = common.loadavg()
+    command = common.command("env_throughput", argv)
 
     def report(rows, final: bool):
         """Table + target lines; written after every point, so a run cut short keeps its rows."""
         table = markdown_table(rows)
-        machine = describe()
+        machine = common.describe()
         targets = target_lines(rows, args.profile, backend, dev_kind,
                                machine.get("cpu_affinity") or machine.get("cpu_count"))
         paths = None
@@ -327,14 +206,15 @@ def main(argv=None):
                     *[f"- {t}" for t in targets],
                 ],
             }
-            paths = save_results(args.name, rows, meta, table, results_dir=args.results_dir)
+            paths = common.save_results(args.name, rows, meta, table, results_dir=args.results_dir)
         return table, targets, paths
 
     rows = []
     for rc in raycasts:
         env = env0 if rc == raycasts[0] else jaxnav.make(args.profile, raycast=rc)[0]
         for n in n_list:
-            base = {"profile": args.profile, "raycast": rc, "devices": len(jax.devices()) if batch_sharding(n) else 1}
+            devices = len(jax.devices()) if common.batch_sharding(n) else 1
+            base = {"profile": args.profile, "raycast": rc, "devices": devices}
             need = 2 * per_env * n
             if mem_limit and need > args.mem_fraction * mem_limit:
                 row = {**base, "status": "skipped (memory)", "n_envs": n, "state_bytes_per_env": per_env}
@@ -343,15 +223,12 @@ def main(argv=None):
             else:
                 try:
                     row = {**base, **measure(env, params, pool, n, args.steps, args.repeats, rc != raycasts[0])}
-                    print(f"  {rc:5s} N={n:>8d}  {fmt_rate(row['steps_per_s_best']):>15s} steps/s best "
-                          f"({fmt_rate(row['steps_per_s_median'])} median)  first call {row['first_call_s']:.2f} s  "
-                          f"lower {row['lower_s']:.2f} s  compile {row['compile_s']:.2f} s", flush=True)
+                    print(f"  {rc:5s} N={n:>8d}  {common.fmt_rate(row['steps_per_s_best']):>15s} steps/s best "
+                          f"({common.fmt_rate(row['steps_per_s_median'])} median)  "
+                          f"first call {row['first_call_s']:.2f} s  lower {row['lower_s']:.2f} s  "
+                          f"compile {row['compile_s']:.2f} s", flush=True)
                 except Exception as e:  # out of memory and the like: record and go on
-                    msg = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
-                    if "RESOURCE_EXHAUSTED" in str(e) or "out of memory" in str(e).lower():
-                        status = "out of memory"
-                    else:
-                        status = f"error: {type(e).__name__}"
+                    status, msg = common.error_status(e)
                     row = {**base, "status": status, "n_envs": n, "state_bytes_per_env": per_env, "error": msg}
                     print(f"  {rc:5s} N={n:>8d}  {status}: {msg}", flush=True)
             rows.append(row)

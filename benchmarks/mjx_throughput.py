@@ -2,7 +2,7 @@
 
 For each number of envs N and each backend, one timed call runs ``--steps`` steps of N envs in
 one jitted ``lax.scan`` over ``jax.vmap(env.step)`` with uniform random actions — the same
-rollout as ``env_throughput.py`` (per-env keys split every step, observations and rewards folded
+rollout as ``env_throughput`` (``common.make_rollout``: per-env keys split every step, observations and rewards folded
 into a checksum so XLA cannot drop the sensing, state donated). Both backends run on the *same*
 maps (drawn once with the raycast env's ``reset``; each backend caches its own reset
 observation). Compile time is measured apart: ``lower`` and ``compile`` of the AOT path, then
@@ -15,32 +15,26 @@ of the compiled program, lower/compile seconds, and the raycast/MJX steps/s rati
 Needs only jax, numpy, mujoco and mujoco-mjx beyond jaxnav itself (whose env types use flax),
 so it runs unchanged on a GPU machine (default N grid grows there).
 
-    PYTHONPATH=. python benchmarks/mjx_throughput.py                   # CPU: N 16 64 256, saves results
-    PYTHONPATH=. python benchmarks/mjx_throughput.py --quick           # smoke test, no files
-    PYTHONPATH=. python benchmarks/mjx_throughput.py --profile thesis-250 --n-envs 1024 4096
+    python -m benchmarks.mjx_throughput                   # CPU: N 16 64 256, saves results
+    python -m benchmarks.mjx_throughput --quick           # smoke test, no files
+    python -m benchmarks.mjx_throughput --profile thesis-250 --n-envs 1024 4096
 """
 from __future__ import annotations
 
 import argparse
-import os
-import shlex
-import statistics
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from _machine import add_output_args, wants_files  # noqa: E402
-
-from env_throughput import fmt_rate, make_rollout, time_calls  # noqa: E402  (the same rollout and timing)
+from benchmarks import common
 
 CPU_N = (16, 64, 256)
 GPU_N = (256, 1024, 4096, 16384)
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description="Steps/s of the MJX backend vs the raycast backend at equal N.",
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.mjx_throughput",
+        description="Steps/s of the MJX backend vs the raycast backend at equal N.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--profile", default="small", help="env profile (jaxnav.PROFILES) or scene:PATH")
     p.add_argument("--n-envs", type=int, nargs="+", default=None,
                    help=f"numbers of parallel envs (default {' '.join(map(str, CPU_N))} on a CPU, "
@@ -51,7 +45,7 @@ def parse_args(argv=None):
     p.add_argument("--substeps", type=int, default=None, help="MJX physics substeps per action (default: MjxPhysics's)")
     p.add_argument("--contact-slots", type=int, default=None,
                    help="MJX contact slots (0 = every box collides; default: MjxPhysics's)")
-    add_output_args(p, "mjx_throughput", "smoke test: N 4 16, 5 steps, 1 repeat, no files (unless --save)")
+    common.add_output_args(p, "mjx_throughput", "smoke test: N 4 16, 5 steps, 1 repeat, no files (unless --save)")
     args = p.parse_args(argv)
     if args.quick:
         args.n_envs = args.n_envs or [4, 16]
@@ -59,39 +53,18 @@ def parse_args(argv=None):
     return args
 
 
-def draw_maps(env, params, n: int, seed: int = 0):
-    import jax
-
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    _, st = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
-    return jax.block_until_ready(st)
-
-
-def states_for(pool, n: int, env, params):
-    """The pool's first ``n`` states with ``env``'s own cached reset observation (a fresh copy)."""
-    import jax
-    import jax.numpy as jnp
-
-    st = jax.tree.map(lambda x: jnp.array(x[:n], copy=True), pool)
-    obs = jax.jit(jax.vmap(env.observation, in_axes=(0, 0, None)))(jax.random.split(jax.random.PRNGKey(7), n), st, params)
-    return jax.block_until_ready(st.replace(reset_obs=obs))
-
-
 def measure(env, params, pool, n: int, steps: int, repeats: int) -> dict:
     import jax
 
-    state = states_for(pool, n, env, params)
+    state = common.states_for(pool, n, env, params, recompute_obs=True)  # this backend's reset observation
     key = jax.random.PRNGKey(1)
     t_a = time.perf_counter()
-    lowered = make_rollout(env, params, n, steps).lower(state, key)
+    lowered = common.make_rollout(env, params, n, steps).lower(state, key)
     t_b = time.perf_counter()
     roll = lowered.compile()
     t_c = time.perf_counter()
-    first, times, total_done = time_calls(roll, state, key, repeats)
-    best, med = min(times), statistics.median(times)
-    return {"status": "ok", "n_envs": n, "steps_per_call": steps, "repeats": repeats, "best_s": best,
-            "median_s": med, "steps_per_s_best": n * steps / best, "steps_per_s_median": n * steps / med,
-            "first_call_s": first, "lower_s": t_b - t_a, "compile_s": t_c - t_b, "episodes_ended": total_done}
+    first, times, total_done = common.time_calls(roll, state, key, repeats)
+    return {**common.rate_row(n, steps, repeats, times, first, t_b - t_a, t_c - t_b), "episodes_ended": total_done}
 
 
 def markdown_table(rows: list[dict]) -> str:
@@ -103,8 +76,8 @@ def markdown_table(rows: list[dict]) -> str:
             lines.append(f"| {r['profile']} | {r['backend']} | {r['n_envs']} | {r['status']} | | | | | |")
             continue
         ratio = f"{base[r['n_envs']] / r['steps_per_s_best']:.1f}x" if r["n_envs"] in base else "n/a"
-        lines.append(f"| {r['profile']} | {r['backend']} | {r['n_envs']} | {fmt_rate(r['steps_per_s_best'])} "
-                     f"| {fmt_rate(r['steps_per_s_median'])} | {ratio} | {r['first_call_s']:.2f} "
+        lines.append(f"| {r['profile']} | {r['backend']} | {r['n_envs']} | {common.fmt_rate(r['steps_per_s_best'])} "
+                     f"| {common.fmt_rate(r['steps_per_s_median'])} | {ratio} | {r['first_call_s']:.2f} "
                      f"| {r['lower_s']:.2f} | {r['compile_s']:.2f} |")
     return "\n".join(lines)
 
@@ -117,7 +90,6 @@ def main(argv=None):
     import mujoco
 
     import jaxnav
-    from _machine import describe, save_results
     from jaxnav.backends.mjcf import MjxPhysics
 
     backend = jax.default_backend()
@@ -136,21 +108,20 @@ def main(argv=None):
         envs[b] = jaxnav.make(args.profile, backend=b, **({"physics": physics} if b == "mjx" else {}))
     ref_env, params = jaxnav.make(args.profile)
     t0 = time.perf_counter()
-    pool = draw_maps(ref_env, params, max(n_list))
+    pool = common.draw_pool(ref_env, params, max(n_list), chunk=max(n_list))
     reset_s = time.perf_counter() - t0
     print(f"drew {max(n_list)} maps in {reset_s:.1f} s (raycast reset, incl. compile)", flush=True)
 
-    save = wants_files(args)
-    load_start = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
-    command = "python benchmarks/mjx_throughput.py " + " ".join(
-        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    save = common.wants_files(args)
+    load_start = common.loadavg()
+    command = common.command("mjx_throughput", argv)
 
     def report(rows, final: bool):
         table = markdown_table(rows)
         paths = None
         if save:
             meta = {
-                "command": command, "complete": final, "args": dict(vars(args)), "machine": describe(),
+                "command": command, "complete": final, "args": dict(vars(args)), "machine": common.describe(),
                 "loadavg_at_start": load_start, "mujoco": mujoco.__version__,
                 "physics": dataclasses.asdict(physics), "reset_pool_s": reset_s,
                 "notes": [
@@ -163,7 +134,7 @@ def main(argv=None):
                     "" if final else "**Incomplete run** (cut short): only the rows above were measured.",
                 ],
             }
-            paths = save_results(args.name, rows, meta, table, results_dir=args.results_dir)
+            paths = common.save_results(args.name, rows, meta, table, results_dir=args.results_dir)
         return table, paths
 
     rows = []
@@ -173,22 +144,17 @@ def main(argv=None):
             base = {"profile": args.profile, "backend": b}
             try:
                 row = {**base, **measure(env, params, pool, n, args.steps, args.repeats)}
-                print(f"  {b:7s} N={n:>7d}  {fmt_rate(row['steps_per_s_best']):>12s} steps/s best "
-                      f"({fmt_rate(row['steps_per_s_median'])} median)  lower {row['lower_s']:.1f} s  "
+                print(f"  {b:7s} N={n:>7d}  {common.fmt_rate(row['steps_per_s_best']):>12s} steps/s best "
+                      f"({common.fmt_rate(row['steps_per_s_median'])} median)  lower {row['lower_s']:.1f} s  "
                       f"compile {row['compile_s']:.1f} s", flush=True)
             except Exception as e:  # out of memory and the like: record and go on
-                msg = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
-                status = "out of memory" if ("RESOURCE_EXHAUSTED" in str(e) or "out of memory" in str(e).lower()) \
-                    else f"error: {type(e).__name__}"
+                status, msg = common.error_status(e)
                 row = {**base, "status": status, "n_envs": n, "error": msg}
                 print(f"  {b:7s} N={n:>7d}  {status}: {msg}", flush=True)
             rows.append(row)
             report(rows, final=False)
     table, paths = report(rows, final=True)
-    print()
-    print(table)
-    if paths:
-        print("\nwrote " + ", ".join(paths))
+    common.print_table(table, paths)
     return rows
 
 

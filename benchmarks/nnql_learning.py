@@ -7,31 +7,27 @@ total (the thesis trained one robot for 500 episodes), the learning curve, and t
 held-out success/collision/SPL. The learning curve evaluates on ``--curve-maps`` held-out maps
 after every chunk; the 95% time is confirmed on ``--final-maps`` maps.
 
-    python benchmarks/nnql_learning.py                # CPU, the train.py defaults
-    python benchmarks/nnql_learning.py --n-envs 16384 # e.g. on a GPU
+    python -m benchmarks.nnql_learning                # CPU, the train.py defaults
+    python -m benchmarks.nnql_learning --n-envs 16384 # e.g. on a GPU
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-import _machine  # noqa: E402
-from jaxnav import evaluation  # noqa: E402
-from jaxnav.learners.nnql import NNQLConfig, train_py_defaults  # noqa: E402
-from jaxnav.run.build import make_learner  # noqa: E402
+from benchmarks import common
+from jaxnav import evaluation
+from jaxnav.learners.nnql import NNQLConfig, train_py_defaults
+from jaxnav.run.build import make_learner
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m benchmarks.nnql_learning", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="thesis-250")
     p.add_argument("--n-envs", type=int, default=train_py_defaults().n_envs)
     p.add_argument("--num-updates", type=int, default=train_py_defaults().num_updates, help="update steps (train.py's default)")
@@ -115,7 +111,7 @@ def main(argv=None):
     # Final held-out evaluation with SPL.
     obs, st = jax.vmap(env.reset, in_axes=(0, None))(final_keys, params)
     out = jax.tree.map(np.asarray, eval_fn(rs.params, final_keys))
-    l_opt = jax.jit(jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution, params.robot_radius)))(st.map)
+    l_opt = common.optimal_lengths(params)(st.map)
     final = evaluation.summarize(out, np.asarray(l_opt))
     summary = {
         "config": dataclasses.asdict(cfg),
@@ -148,9 +144,9 @@ def main(argv=None):
     table = "\n".join(lines)
     print(table)
     if not args.no_save:
-        meta = {"command": "python benchmarks/nnql_learning.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        meta = {"command": common.command("nnql_learning", argv),
                 "summary": summary}
-        for p in _machine.save_results(args.name, curve, meta, table):
+        for p in common.save_results(args.name, curve, meta, table):
             print("wrote", p)
 
 

@@ -49,8 +49,8 @@ median and best steps/s and the **ratio of medians** (jaxnav / peer).
 
 Run it in a separate environment with the peers installed (``pip install -e ".[bench]"``)::
 
-    python benchmarks/peers.py                 # full run, writes results/peers_<device>.{md,json}
-    python benchmarks/peers.py --quick         # smoke test (N = 64, no files)
+    python -m benchmarks.peers                 # full run, writes results/peers_<device>.{md,json}
+    python -m benchmarks.peers --quick         # smoke test (N = 64, no files)
 """
 from __future__ import annotations
 
@@ -58,14 +58,10 @@ import argparse
 import importlib.metadata as md
 import math
 import os
-import shlex
 import statistics
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from _machine import add_output_args, wants_files  # noqa: E402
+from benchmarks import common
 
 TARGET = 5.0  # jaxnav >= 5x JaxNav's steps/s at equal beams and N (issue 6)
 PKGS = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "jaxmarl", "gymnax", "rejax", "distrax", "jaxnav")
@@ -73,7 +69,7 @@ TINY_SCENE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m benchmarks.peers", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--n-envs", type=int, nargs="+", default=[64, 1024, 4096], help="parallel envs (env section)")
     p.add_argument("--beams", type=int, nargs="+", default=[9, 200], choices=(9, 200), help="rows of the env section")
@@ -88,7 +84,7 @@ def parse_args(argv=None):
     p.add_argument("--skip-env", action="store_true")
     p.add_argument("--skip-train", action="store_true")
     p.add_argument("--no-jaxmarl-step", action="store_true", help="skip the 'JaxNav step' (new map every step) variant")
-    add_output_args(p, "peers", "smoke test: N=64, 2 rounds, training N=256, no files")
+    common.add_output_args(p, "peers", "smoke test: N=64, 2 rounds, training N=256, no files")
     a = p.parse_args(argv)
     if a.quick:
         a.n_envs, a.repeats, a.min_time, a.train_n_envs, a.train_steps = [64], 2, 0.05, [256], 10
@@ -151,7 +147,6 @@ def jaxnav_env_contender(profile: str, n: int, steps: int, beams: int, pool_n: i
     import jax.numpy as jnp
 
     import jaxnav
-    from env_throughput import draw_pool, make_rollout, states_for
 
     over = {} if profile == "thesis-250" else {"max_range": 6.0}
     if beams != 9:
@@ -159,10 +154,10 @@ def jaxnav_env_contender(profile: str, n: int, steps: int, beams: int, pool_n: i
     env, params = jaxnav.make(profile, **over)
     if profile not in cache:  # maps drawn once per profile (the ray layout does not change them)
         env9, params9 = jaxnav.make(profile, **{k: v for k, v in over.items() if k == "max_range"})
-        cache[profile] = draw_pool(env9, params9, pool_n, min(pool_n, 1024))
+        cache[profile] = common.draw_pool(env9, params9, pool_n, min(pool_n, 1024))
     pool = cache[profile]
-    st = states_for(pool, n, env, params, recompute_obs=beams != 9)  # this layout's cached reset observation
-    roll = make_rollout(env, params, n, steps)  # jit(scan(vmap(step))), state donated
+    st = common.states_for(pool, n, env, params, recompute_obs=beams != 9)  # this layout's cached reset observation
+    roll = common.make_rollout(env, params, n, steps)  # jit(scan(vmap(step))), state donated
 
     def call(c):
         s, acc, key = c
@@ -305,10 +300,6 @@ def run_group(title: str, contenders: list[Contender], repeats: int, min_time: f
     return out
 
 
-def fmt(x):
-    return f"{x:,.0f}"
-
-
 def ratio_rows(group: list[dict], section: str, key: dict) -> list[dict]:
     ours = [g for g in group if g["lib"] == "jaxnav"]
     peers = [g for g in group if g["lib"] != "jaxnav"]
@@ -338,10 +329,10 @@ def markdown(ratios: list[dict], groups: list[dict]) -> str:
             by = {r["peer"]: r for r in env if (r["beams"], r["n_envs"], r["jaxnav"]) == (beams, n, name)}
             rs, st = by.get("JaxNav restart"), by.get("JaxNav step")
             ours = (rs or st)["jaxnav_steps_per_s"]
-            cell = lambda r: (fmt(r["peer_steps_per_s"]), f"{r['ratio']:.2f}x") if r else ("-", "-")
+            cell = lambda r: (common.fmt_rate(r["peer_steps_per_s"]), f"{r['ratio']:.2f}x") if r else ("-", "-")
             tgt = ("MET" if rs["ratio"] >= TARGET else "NOT MET") if rs else "-"
-            out.append(f"| {beams} | {n} | {name.removeprefix('jaxnav ')} | {fmt(ours)} | {' | '.join(cell(rs))} | "
-                       f"{tgt} | {' | '.join(cell(st))} |")
+            out.append(f"| {beams} | {n} | {name.removeprefix('jaxnav ')} | {common.fmt_rate(ours)} | "
+                       f"{' | '.join(cell(rs))} | {tgt} | {' | '.join(cell(st))} |")
         out.append("")
     train = [r for r in ratios if r["section"] == "train"]
     if train:
@@ -349,8 +340,8 @@ def markdown(ratios: list[dict], groups: list[dict]) -> str:
                 "| N | jaxnav | jaxnav steps/s | peer | peer steps/s | ratio (jaxnav / peer) |",
                 "|---:|---|---:|---|---:|---:|"]
         for r in train:
-            out.append(f"| {r['n_envs']} | {r['jaxnav']} | {fmt(r['jaxnav_steps_per_s'])} | {r['peer']} | "
-                       f"{fmt(r['peer_steps_per_s'])} | {r['ratio']:.2f}x |")
+            out.append(f"| {r['n_envs']} | {r['jaxnav']} | {common.fmt_rate(r['jaxnav_steps_per_s'])} | {r['peer']} | "
+                       f"{common.fmt_rate(r['peer_steps_per_s'])} | {r['ratio']:.2f}x |")
         out += ["", "Training settings:", "",
                 "| contender | env | envs | batch | SGD steps per vector step | replay | learning starts | network |",
                 "|---|---|---:|---:|---:|---:|---:|---|"]
@@ -365,25 +356,23 @@ def main(argv=None):
     args = parse_args(argv)
     import jax
 
-    from _machine import describe, save_results
-
     vers = versions()
     print(f"backend={jax.default_backend()} device={jax.devices()[0].device_kind}  versions={vers}", flush=True)
-    save = wants_files(args)
-    command = "python benchmarks/peers.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
-    load_start = [round(x, 2) for x in os.getloadavg()]
+    save = common.wants_files(args)
+    command = common.command("peers", argv)
+    load_start = common.loadavg()
     groups, ratios = [], []
 
     def report(final: bool):
         table = markdown(ratios, groups)
         if save:
             meta = {"command": command, "complete": final, "args": vars(args), "versions": vers,
-                    "loadavg_at_start": load_start, "machine": describe(), "groups": groups, "notes": NOTES + [
+                    "loadavg_at_start": load_start, "machine": common.describe(), "groups": groups, "notes": NOTES + [
                         f"Peer versions: jaxmarl {vers['jaxmarl']}, gymnax {vers['gymnax']}, rejax {vers['rejax']}, "
                         f"distrax {vers['distrax']}; jax {vers['jax']}, flax {vers['flax']}, optax {vers['optax']}. "
                         f"Load average at start: {load_start}.",
                         "" if final else "**Incomplete run**: only the rows above were measured."]}
-            return table, save_results(args.name, ratios, meta, table, results_dir=args.results_dir)
+            return table, common.save_results(args.name, ratios, meta, table, results_dir=args.results_dir)
         return table, None
 
     if not args.skip_env:
@@ -410,10 +399,7 @@ def main(argv=None):
             ratios.extend(ratio_rows(g, "train", {"n_envs": n}))
             report(final=False)
     table, paths = report(final=True)
-    print()
-    print(table)
-    if paths:
-        print("\nwrote " + ", ".join(paths[1:] if paths[0] is None else paths))
+    common.print_table(table, paths)
     return ratios
 
 

@@ -8,19 +8,18 @@ SGD steps; env steps/s = N x steps / wall. Next to it, the same N and maps stepp
 actions and no learning (``env-only``), so the table shows what learning costs on top of the
 world. Variants are ``name:FIELD=VALUE,FIELD=VALUE`` overrides of ``train_py_defaults()``.
 
-    PYTHONPATH=. python benchmarks/train_throughput.py --n-envs 1024 4096
-    PYTHONPATH=. python benchmarks/train_throughput.py --n-envs 16384 65536 --variant big:batch_size=8192
+    python -m benchmarks.train_throughput --n-envs 1024 4096
+    python -m benchmarks.train_throughput --n-envs 16384 65536 --variant big:batch_size=8192
 """
 from __future__ import annotations
 
 import argparse
 import os
-import shlex
 import statistics
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchmarks import common
 
 
 def parse_value(text: str):
@@ -42,7 +41,7 @@ def parse_variant(spec: str) -> tuple[str, dict]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m benchmarks.train_throughput", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--n-envs", type=int, nargs="+", default=[256, 1024, 4096])
     p.add_argument("--steps", type=int, default=100, help="update steps per timed chunk")
@@ -65,7 +64,6 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
 
-    import _machine
     from jaxnav.learners.nnql import train_py_defaults
     from jaxnav.run.build import make_learner
     from jaxnav.run.trainer import Layout
@@ -138,7 +136,7 @@ def main(argv=None) -> int:
                          "loss_last": None})
             print(f"N={n:>7} {'env-only':>12}: {rows[-1]['steps_per_s']:>14,.0f} env steps/s (random actions), "
                   f"{rows[-1]['ms_per_update']:.3f} ms/step", flush=True)
-            del rs, st, obs, compiled
+            del rs, st, compiled
 
     table = ["| N | variant | devices | env steps/s | ms per update | compile (s) |", "|---:|---|---:|---:|---:|---:|"]
     for r in rows:
@@ -147,11 +145,11 @@ def main(argv=None) -> int:
     md = "\n".join(table)
     print(md)
     if not args.no_save:
-        meta = {"command": "python benchmarks/train_throughput.py " + shlex.join(argv or sys.argv[1:]),
+        meta = {"command": common.command("train_throughput", argv),
                 "notes": "One update = one env step of all N robots + SGD on a replay batch (train.py defaults "
                          "unless overridden). 'env-only' = the same maps with random actions and no learning. "
                          f"Best of {args.repeats} timed chunks of {args.steps} updates, compile excluded."}
-        print(_machine.save_results(args.name, rows, meta, md))
+        print(common.save_results(args.name, rows, meta, md))
     return 0
 
 

@@ -397,3 +397,140 @@ def _fast_distance_cv(max_rounds: int):
     """custom_vmap'd (free, goal_cell) -> dist for a static ``max_rounds``."""
     return batch_last_vmap(lambda f, g: _settle(_goal_dist0(f, g), f, max_rounds),
                            functools.partial(_settle_batch, max_rounds=max_rounds), _CPU_CHUNK)
+
+
+# ---------------------------------------------------------------------------------------------
+# Coarse planning on a belief (issue 16, item 3): a fixed-shape coarse grid whose passability
+# comes from a fine (inflated) traversability mask through EDGES, so a door narrower than a
+# coarse cell stays open; an int16 distance-to-goal field relaxed a fixed number of Jacobi
+# sweeps per step (warm-started by the caller); line of sight of a disc on a local window.
+# ---------------------------------------------------------------------------------------------
+COARSE_STRAIGHT = 5  # int16 cost of a straight coarse move (one coarse cell)
+COARSE_DIAG = 7  # int16 cost of a diagonal move (7/5 = 1.4 ~ sqrt 2)
+COARSE_CAP = 32000  # "unreachable" (values never exceed it; cap + 7 < 2**15)
+# The 8 moves (d_row, d_col) of the coarse graph, straight first, and their costs.
+COARSE_MOVES = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+COARSE_COSTS = (COARSE_STRAIGHT,) * 4 + (COARSE_DIAG,) * 4
+
+
+def coarse_factor(h: int, w: int, cells: int = 64, tile: int = 8) -> int:
+    """Coarse cell size f (fine cells): the smallest power of two dividing ``tile`` with
+    ceil(max(h, w) / f) <= ``cells`` (``tile`` itself if none is). 250 x 250 -> 4 (64 x 64 coarse
+    cells of 4 m), 120 -> 2, 32 -> 1 (the coarse grid is the fine grid)."""
+    f = 1
+    while f < tile and -(-max(h, w) // f) > cells:
+        f *= 2
+    return f
+
+
+def coarse_passability(trav: jax.Array, f: int):
+    """Coarse node and edge passability from a fine traversability mask.
+
+    ``trav`` bool [f·hc + 2, f·wc + 2]: fine cells the robot's centre may occupy (occupancy grown
+    by the robot radius), with a ring of one fine cell around the hc x wc coarse cells (read for
+    the edges of the last row/column; pad with False where there is nothing). Returns bool
+    [hc, wc] arrays ``(node, east, north)``: ``node`` = some fine cell of the block is
+    traversable; ``east[i, j]`` = some fine row of block row i has traversable cells on both sides
+    of the boundary between coarse columns j and j+1 (a fine move crosses it); ``north`` the same
+    across the boundary between coarse rows i and i+1. Inside a block connectivity is assumed:
+    with a grown band of >= f - 1 fine cells (walls of >= 1 cell, f <= 4, radius >= 1/2 cell) no
+    straight wall can split a block.
+    """
+    core = trav[1:-1, 1:-1]
+    hf, wf = core.shape
+    hc, wc = hf // f, wf // f
+    node = core.reshape(hc, f, wc, f).any(axis=(1, 3))
+    # Columns f-1, 2f-1, ... (last column of each block) and the column after each of them.
+    cols = jnp.arange(wc) * f + f  # index in trav of the last column of block j (1-based ring offset)
+    left, right = core[:, cols - 1], trav[1:-1, cols + 1]  # [hf, wc]
+    east = (left & right).reshape(hc, f, wc).any(axis=1)
+    rows = jnp.arange(hc) * f + f
+    below, above = core[rows - 1, :], trav[rows + 1, 1:-1]  # [hc, wf]
+    north = (below & above).reshape(hc, wc, f).any(axis=2)
+    return node, east, north
+
+
+def _shift2(a: jax.Array, di: int, dj: int, fill) -> jax.Array:
+    """out[i, j] = a[i + di, j + dj] (``fill`` outside), static offsets."""
+    ap = jnp.pad(a, 1, constant_values=fill)
+    h, w = a.shape
+    return ap[1 + di:1 + di + h, 1 + dj:1 + dj + w]
+
+
+def coarse_open8(node: jax.Array, east: jax.Array, north: jax.Array) -> jax.Array:
+    """bool [8, hc, wc]: whether the move ``COARSE_MOVES[k]`` from each coarse cell is allowed.
+
+    Straight moves need their edge (and both nodes); a diagonal needs both L-shaped detours
+    through its side cells open (no corner cutting)."""
+    e = east & node & _shift2(node, 0, 1, False)
+    n = north & node & _shift2(node, 1, 0, False)
+    w_ = _shift2(e, 0, -1, False)  # move west = the east edge of the cell on the left
+    s_ = _shift2(n, -1, 0, False)
+    ne = e & _shift2(n, 0, 1, False) & n & _shift2(e, 1, 0, False)
+    nw = w_ & _shift2(n, 0, -1, False) & n & _shift2(w_, 1, 0, False)
+    se = s_ & _shift2(e, -1, 0, False) & e & _shift2(s_, 0, 1, False)
+    sw = s_ & _shift2(w_, -1, 0, False) & w_ & _shift2(s_, 0, -1, False)
+    return jnp.stack([e, w_, n, s_, ne, nw, se, sw])
+
+
+def coarse_relax(v: jax.Array, open8: jax.Array, goal_cell: jax.Array) -> jax.Array:
+    """One Jacobi Bellman sweep of the int16 distance field ``v`` [hc, wc] on the coarse graph:
+    v(c) <- min over allowed moves of cost + v(c + move), the goal cell 0, cells with no allowed
+    move ``COARSE_CAP``. No min with the old value, so the field also RISES where the belief
+    closed a route (warm starts converge from below as well as from above)."""
+    cap = jnp.int16(COARSE_CAP)
+    best = jnp.full(v.shape, cap, jnp.int16)
+    for k, ((di, dj), c) in enumerate(zip(COARSE_MOVES, COARSE_COSTS)):
+        cand = _shift2(v, di, dj, cap) + jnp.int16(c)
+        best = jnp.where(open8[k] & (cand < best), cand, best)
+    best = jnp.minimum(best, cap)
+    h, w = v.shape
+    goal = (jnp.arange(h)[:, None] == goal_cell[0]) & (jnp.arange(w)[None, :] == goal_cell[1])
+    return jnp.where(goal, jnp.int16(0), best)
+
+
+def coarse_octile(shape: tuple[int, int], goal_cell: jax.Array) -> jax.Array:
+    """int16 distance field of an empty coarse grid (the freespace assumption's warm start):
+    5 max(|di|, |dj|) + 2 min(|di|, |dj|) to ``goal_cell``."""
+    h, w = shape
+    di = jnp.abs(jnp.arange(h)[:, None] - goal_cell[0])
+    dj = jnp.abs(jnp.arange(w)[None, :] - goal_cell[1])
+    d = COARSE_STRAIGHT * jnp.maximum(di, dj) + (COARSE_DIAG - COARSE_STRAIGHT) * jnp.minimum(di, dj)
+    return jnp.minimum(d, COARSE_CAP).astype(jnp.int16)
+
+
+def coarse_distance(open8: jax.Array, goal_cell: jax.Array, max_iters: int) -> jax.Array:
+    """The exact replan: ``coarse_relax`` from scratch (cap everywhere, 0 at the goal) until nothing
+    changes (or ``max_iters`` sweeps). The reference the warm-started field is measured against."""
+    v0 = jnp.full(open8.shape[1:], COARSE_CAP, jnp.int16)
+    v0 = coarse_relax(v0, open8, goal_cell)
+
+    def body(c):
+        v, _, it = c
+        new = coarse_relax(v, open8, goal_cell)
+        return new, jnp.any(new != v), it + 1
+
+    return jax.lax.while_loop(lambda c: c[1] & (c[2] < max_iters), body, (v0, jnp.bool_(True), jnp.int32(0)))[0]
+
+
+def segment_clear(occ: jax.Array, origin: jax.Array, resolution: float, p0: jax.Array, p1: jax.Array,
+                  radius: float, n: int) -> jax.Array:
+    """Line of sight of a disc: True iff no occupied cell of ``occ`` lies within ``radius`` of the
+    ``n`` points spaced evenly on the segment p0 -> p1 (metres).
+
+    ``occ`` bool [h, w] is a local window whose cell (0, 0) is the global cell ``origin`` (row,
+    col); cells outside the window count as occupied. Each point checks the exact point-to-box
+    distance to the 3 x 3 cells around it (``radius`` <= one cell)."""
+    h, w = occ.shape
+    t = jnp.linspace(0.0, 1.0, n)[:, None]
+    pts = p0[None, :] + t * (p1 - p0)[None, :]  # [n, 2] (x, y)
+    c = jnp.floor(pts[:, ::-1] / resolution).astype(jnp.int32)  # [n, 2] (row, col)
+    off = jnp.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], jnp.int32)
+    cells = c[:, None, :] + off[None, :, :]  # [n, 9, 2] global
+    loc = cells - origin
+    inside = (loc[..., 0] >= 0) & (loc[..., 0] < h) & (loc[..., 1] >= 0) & (loc[..., 1] < w)
+    o = jnp.where(inside, occ[jnp.clip(loc[..., 0], 0, h - 1), jnp.clip(loc[..., 1], 0, w - 1)], True)
+    lo = cells[..., ::-1].astype(jnp.float32) * resolution  # (x0, y0) of each cell
+    g = jnp.maximum(jnp.maximum(lo - pts[:, None, :], pts[:, None, :] - (lo + resolution)), 0.0)
+    near = jnp.sum(g * g, axis=-1) < radius * radius
+    return ~jnp.any(o & near)

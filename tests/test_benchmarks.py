@@ -2,9 +2,10 @@
 
 The figures themselves belong to the scripts' real runs (benchmarks/results/, never timed here);
 this only keeps a refactor from breaking a script nobody runs in CI, as a moved import once did.
-peers.py needs the separate ``bench`` extra (JaxMARL, rejax) and is left out.
+The scripts run as modules of the ``benchmarks`` package from the repository root
+(``python -m benchmarks.<script>``). peers.py needs the separate ``bench`` extra (JaxMARL, rejax):
+only its ``--help`` is checked.
 """
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +13,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in ("__init__", "common"))
 
 SMOKE = {
     "ablations": ["--env", "small", "--only", "baseline", "--seeds", "2", "--n-envs", "8", "--num-updates", "10",
@@ -28,11 +30,35 @@ SMOKE = {
                     "--scenarios", "static", "--no-save"],
 }
 
+# One process imports every script as ``benchmarks.<name>`` and asks it for --help.
+HELP_ALL = """
+import contextlib, importlib, io, sys
+for name in sys.argv[1:]:
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            importlib.import_module("benchmarks." + name).main(["--help"])
+    except SystemExit as e:
+        assert e.code == 0, f"{name} --help: exit {e.code}"
+    else:
+        raise AssertionError(f"{name} --help did not exit")
+    assert "python -m benchmarks." + name in out.getvalue(), f"{name} --help:\\n{out.getvalue()}"
+"""
+
+
+def test_every_script_is_a_module_with_help():
+    assert set(SCRIPTS) - {"peers"} == set(SMOKE), "every benchmark script but peers needs a SMOKE entry"
+    for name in SCRIPTS:
+        src = (ROOT / "benchmarks" / f"{name}.py").read_text()
+        assert "sys.path" not in src, f"benchmarks/{name}.py edits sys.path"
+    proc = subprocess.run([sys.executable, "-c", HELP_ALL, *SCRIPTS], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
 
 @pytest.mark.parametrize("script", sorted(SMOKE))
-def test_benchmark_runs(script, tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.run([sys.executable, f"benchmarks/{script}.py", *SMOKE[script]], cwd=ROOT, env=env,
+def test_benchmark_runs(script):
+    proc = subprocess.run([sys.executable, "-m", f"benchmarks.{script}", *SMOKE[script]], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, f"{script}: exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     assert "|" in proc.stdout, f"{script} printed no table:\n{proc.stdout[-2000:]}"

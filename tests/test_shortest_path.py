@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from jaxnav.grid import (_jacobi_step, _row_relax_loop, _row_relax_unrolled, bfs_distance,
+from jaxnav.grid import (jacobi_step, _row_relax_loop, _row_relax_unrolled, bfs_distance,
                                             fast_distance)
 
 SQ2 = math.sqrt(2.0)
@@ -185,7 +185,7 @@ def test_random_grids_match_bfs_vmapped():
     # and the result is a fixpoint of one Bellman–Ford step
     dt = jnp.transpose(jnp.asarray(d), (1, 2, 0))
     ft = jnp.transpose(jnp.asarray(free), (1, 2, 0))
-    assert not bool(jnp.any(_jacobi_step(dt, ft) < dt))
+    assert not bool(jnp.any(jacobi_step(dt, ft) < dt))
 
 
 def test_spiral_maze():

@@ -228,12 +228,31 @@ class NNQL(ParallelEnvs):
         y = jax.lax.stop_gradient(y)
         return jnp.mean((q_sa - y) ** 2)
 
-    def step(self, rs: RunnerState, _=None):
-        """One update step of Alg. 5.4 for all robots. Returns (state, per-step metrics)."""
-        c = self.config
-        key, k_act, k_env, k_sgd = jax.random.split(rs.key, 4)
-        explore = self.exploration_value(rs.episodes)
-        safe = self.is_safe(rs.env_state)
+    def _online_loss(self, params, target_params, batch, w):
+        """Mean squared TD error of this step's transitions only, weighted by ``w`` (the trained robots)."""
+        qq = self.q_values(params, batch.obs)
+        qa = jnp.take_along_axis(qq, batch.action[:, None], axis=-1)[:, 0]
+        y = batch.target if self.config.replay_targets == "stored" else jax.lax.stop_gradient(
+            self._targets(params, target_params, batch.reward, batch.done, batch.next_obs, qa))
+        return jnp.sum(w * (qa - y) ** 2) / jnp.maximum(jnp.sum(w), 1.0)
+
+    def _sgd_step(self, rs: RunnerState, buf, items, learn, ready, carry, k):
+        """One Adam/SGD step on a replay batch (or this step's transitions); kept only once ``ready``."""
+        params, opt_state = carry
+        if self.config.replay_capacity > 0:
+            batch, _ = replay.sample(buf, k, self.config.batch_size)
+            loss_fn = lambda p: self._loss(p, rs.target_params, batch)
+        else:  # online single-step updates
+            batch = replay.Replay(**items, ptr=jnp.int32(0), count=jnp.int32(0))
+            loss_fn = lambda p: self._online_loss(p, rs.target_params, batch, learn.astype(jnp.float32))
+        loss, grads = jax.value_and_grad(loss_fn)(params)
+        updates, new_opt = self.tx.update(grads, opt_state, params)
+        new_params = optax.apply_updates(params, updates)
+        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ready, a, b), new, old)
+        return (keep(new_params, params), keep(new_opt, opt_state)), loss
+
+    def _collect(self, rs: RunnerState, k_act, k_env, explore, safe):
+        """Alg. 5.4 lines 10-14: act, step every robot, form the transitions and their targets."""
         action = self.act(rs.params, rs.obs, rs.env_state, k_act, explore)
         obs, env_state, reward, term, trunc, info = self.step_envs(k_env, rs.env_state, action)
         next_obs = info["final_observation"]
@@ -242,36 +261,26 @@ class NNQL(ParallelEnvs):
         q_sa = jnp.take_along_axis(q, a_net[:, None], axis=-1)[:, 0]
         done_f = term.astype(jnp.float32)
         target = self._targets(rs.params, rs.target_params, reward, done_f, next_obs, q_sa)
-        learn = ~safe
         items = dict(obs=rs.obs, action=a_net, target=target, reward=reward, next_obs=next_obs, done=done_f)
+        return items, (obs, env_state, reward, term, trunc, info)
+
+    def step(self, rs: RunnerState, _=None):
+        """One update step of Alg. 5.4 for all robots. Returns (state, per-step metrics).
+
+        Safe-state steps (driven by the rule) are not trained on (``learn = ~safe``)."""
+        c = self.config
+        key, k_act, k_env, k_sgd = jax.random.split(rs.key, 4)
+        explore = self.exploration_value(rs.episodes)
+        safe = self.is_safe(rs.env_state)
+        items, (obs, env_state, reward, term, trunc, info) = self._collect(rs, k_act, k_env, explore, safe)
+        learn = ~safe
         if c.replay_capacity > 0:
             buf = replay.add(rs.buffer, learn, **items)
             ready = buf.count >= c.learning_starts
-        else:  # online single-step updates: fit this step's transitions only
+        else:
             buf = rs.buffer
             ready = jnp.any(learn)
-
-        def sgd(carry, k):
-            params, opt_state = carry
-            if c.replay_capacity > 0:
-                batch, _ = replay.sample(buf, k, c.batch_size)
-                loss_fn = lambda p: self._loss(p, rs.target_params, batch)
-            else:
-                batch = replay.Replay(**items, ptr=jnp.int32(0), count=jnp.int32(0))
-                w = learn.astype(jnp.float32)
-
-                def loss_fn(p):
-                    qq = self.q_values(p, batch.obs)
-                    qa = jnp.take_along_axis(qq, batch.action[:, None], axis=-1)[:, 0]
-                    y = batch.target if c.replay_targets == "stored" else jax.lax.stop_gradient(
-                        self._targets(p, rs.target_params, batch.reward, batch.done, batch.next_obs, qa))
-                    return jnp.sum(w * (qa - y) ** 2) / jnp.maximum(jnp.sum(w), 1.0)
-            loss, grads = jax.value_and_grad(loss_fn)(params)
-            updates, new_opt = self.tx.update(grads, opt_state, params)
-            new_params = optax.apply_updates(params, updates)
-            keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ready, a, b), new, old)
-            return (keep(new_params, params), keep(new_opt, opt_state)), loss
-
+        sgd = lambda carry, k: self._sgd_step(rs, buf, items, learn, ready, carry, k)
         (params, opt_state), losses = jax.lax.scan(sgd, (rs.params, rs.opt_state), jax.random.split(k_sgd, c.updates_per_step))
         t = rs.t + 1
         if c.target_network:

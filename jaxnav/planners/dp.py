@@ -62,15 +62,14 @@ values every evaluation sweep until improvement leaves them. On a thesis-250 map
 rounds and ~2900 sweeps against ~250 sweeps of VI (benchmarks/dp_throughput.py).
 
 Speed: the unbatched functions work on [H, W] arrays. Under ``jax.vmap``, ``value_iteration``
-lays the maps out batch-last ([H, W, B]: every shifted read is a contiguous SIMD vector of maps;
-~2x faster than batch-first on the CPU) through ``jax.custom_batching.custom_vmap``; on the CPU
-the batch goes in chunks of ``_CPU_CHUNK`` = 8 maps (one AVX vector of float32; a chunk stops
-with its slowest map; 8 beat 4, 16, 32 and 64), elsewhere all at once. A vmapped call returns
-exactly what a loop over maps returns: with slip or tol > 0 a map that converged is frozen while
-the rest of its chunk runs; without, it is at its fixpoint and further sweeps leave it as it is.
-The min is a compare + select: ``jnp.minimum``'s NaN handling made the sweep ~7x slower on
-XLA:CPU. Still, Jacobi VI needs ~250 sweeps per thesis-250 map where ``fast_distance``'s
-Gauss–Seidel raster sweeps settle in a few rounds: L* by VI costs ~2.5-5x more on the CPU.
+lays the maps out batch-last ([H, W, B]: every shifted read is a contiguous SIMD vector of maps)
+through ``grid.batch_last_vmap``; on the CPU the batch goes in chunks of ``_CPU_CHUNK`` = 8 maps
+(one AVX vector of float32; a chunk stops with its slowest map), elsewhere all at once. A
+vmapped call returns exactly what a loop over maps returns: with slip or tol > 0 a map that
+converged is frozen while the rest of its chunk runs; without, it is at its fixpoint and further
+sweeps leave it as it is. Jacobi VI needs about as many sweeps as the longest optimal path has
+moves, where ``grid.fast_distance``'s Gauss–Seidel raster sweeps settle in a few rounds, so L*
+uses the latter (timings: benchmarks/results/dp_throughput_*.md).
 
 The planner that drives the env's robot on V is ``planners/vi_planner.py``; the planning grid
 and the relaxation are ``jaxnav.grid``'s.
@@ -372,9 +371,6 @@ def greedy_policy(v: jax.Array, free: jax.Array, goal_cell: jax.Array, cfg: DPCo
     return _greedy(q_values(v, free, cfg, resolution), active)
 
 
-# ---------------------------------------------------------------------------------------------
-# Policy iteration (Alg. 4.1)
-# ---------------------------------------------------------------------------------------------
 def _policy_backup(v: jax.Array, fp: jax.Array, pi: jax.Array, cfg: DPConfig) -> jax.Array:
     """Eq. 4.26: V'(s) = Q(s, π(s)) (cells), for [H, W] arrays."""
     q = _q_cells(v, fp, cfg.slip, cfg.gamma)

@@ -170,9 +170,6 @@ def _with_ends(y: jax.Array, m: Map) -> jax.Array:
     return jnp.concatenate([m.start[None].astype(jnp.float32), y.reshape(-1, 2), m.goal[None].astype(jnp.float32)])
 
 
-# --------------------------------------------------------------------------------------------
-# The swarm
-# --------------------------------------------------------------------------------------------
 def init_swarm(key: jax.Array, m: Map, lo: jax.Array, hi: jax.Array, cfg: PSOConfig) -> jax.Array:
     """Initial positions [P, 2K]: the straight line, random sorted paths, noisy arcs (module docstring)."""
     p, k = cfg.n_particles, cfg.n_waypoints

@@ -107,11 +107,6 @@ class ThermalConfig:
         return self
 
 
-def nearest_turn_action(delta: jax.Array) -> jax.Array:
-    """The forward action (0..6) whose turn is nearest ``delta`` (rad)."""
-    return jnp.argmin(jnp.abs(_TURNS - delta)).astype(jnp.int32)
-
-
 def follow_left(d: jax.Array, r: float, cfg: ThermalConfig) -> tuple[jax.Array, dict]:
     """Desired turn (rad) for following a wall on the LEFT from readings ``d`` [9] (m, rim).
 

@@ -1,10 +1,16 @@
-"""Machine description and result files shared by the benchmark scripts.
+"""What the benchmark scripts share: the machine a number was measured on, the result files, the
+command line of a run, and the random-action rollout that several scripts time.
 
 ``describe()`` records what a number was measured on (CPU model, cores, memory, JAX and its
 devices, the date); it never records the host name. ``save_results(name, rows, meta, table)``
 writes ``benchmarks/results/{name}_{tag}.json`` and ``.md``, where ``tag`` is ``cpu`` or
 ``gpu-<model>`` (e.g. ``env_throughput_gpu-h100.md``), atomically (temp file, then
 ``os.replace``), so an interrupted run never leaves a half-written result.
+
+``make_rollout`` is the timed loop of ``env_throughput``, ``mjx_throughput`` and ``peers``:
+``jax.jit(lax.scan(jax.vmap(env.step)))`` with uniform random actions, per-env keys split every
+step, the observation and reward folded into a per-env checksum (so XLA cannot drop the ray
+casts as dead code) and the env state donated. ``draw_pool`` / ``states_for`` give it its maps.
 """
 from __future__ import annotations
 
@@ -13,8 +19,11 @@ import json
 import os
 import platform as _platform
 import re
+import shlex
+import statistics
 import sys
 import tempfile
+import time
 from typing import Any
 
 RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
@@ -32,6 +41,31 @@ def add_output_args(p, name: str, quick_help: str) -> None:
 def wants_files(args) -> bool:
     """Whether a run parsed with ``add_output_args`` writes result files."""
     return (not args.quick or args.save) and not args.no_save
+
+
+def command(script: str, argv=None) -> str:
+    """The command line that reproduces this run of ``benchmarks.<script>`` (for the result files)."""
+    return f"python -m benchmarks.{script} " + shlex.join(sys.argv[1:] if argv is None else argv)
+
+
+def fmt_rate(x: float) -> str:
+    return f"{x:,.0f}"
+
+
+def error_status(e: Exception) -> tuple[str, str]:
+    """(status, message) of a measurement that raised: ``out of memory`` or ``error: <type>``."""
+    msg = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+    if "RESOURCE_EXHAUSTED" in str(e) or "out of memory" in str(e).lower():
+        return "out of memory", msg
+    return f"error: {type(e).__name__}", msg
+
+
+def print_table(table: str, paths) -> None:
+    """The final table of a run, then the result files it wrote (if any)."""
+    print()
+    print(table)
+    if paths:
+        print("\nwrote " + ", ".join(paths))
 
 
 _VENDOR_WORDS = {"nvidia", "tesla", "geforce", "quadro", "amd", "radeon", "instinct", "intel"}
@@ -67,7 +101,7 @@ def _affinity() -> int | None:
         return None
 
 
-def _loadavg() -> list[float] | None:
+def loadavg() -> list[float] | None:
     """1/5/15-minute load averages: other work on the machine skews CPU timings."""
     try:
         return [round(x, 2) for x in os.getloadavg()]
@@ -108,7 +142,7 @@ def describe() -> dict[str, Any]:
         "cpu_affinity": _affinity(),
         "mem_total_bytes": mem,
         "mem_total_gib": round(mem / 2**30, 1) if mem else None,
-        "loadavg_1_5_15": _loadavg(),
+        "loadavg_1_5_15": loadavg(),
         "platform": _platform.platform(),
         "machine": _platform.machine(),
         "python": sys.version.split()[0],
@@ -191,3 +225,132 @@ def save_results(name: str, rows: list[dict], meta: dict, markdown_table: str,
         lines += [*(notes if isinstance(notes, list) else [notes]), ""]
     _atomic_write(base + ".md", "\n".join(lines))
     return base + ".json", base + ".md"
+
+
+def optimal_lengths(params):
+    """``jit(vmap(evaluation.optimal_length))`` over a batch of maps: L* (m) of each, for SPL."""
+    import jax
+
+    from jaxnav import evaluation
+
+    return jax.jit(jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution, params.robot_radius)))
+
+
+def tree_bytes(tree) -> int:
+    import jax
+
+    return sum(int(x.nbytes) for x in jax.tree.leaves(tree))
+
+
+def draw_pool(env, params, n: int, chunk: int, seed: int = 0):
+    """``n`` env states from ``env.reset`` (one jit, called per chunk)."""
+    import jax
+    import jax.numpy as jnp
+
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    chunk = min(chunk, n)
+    parts = []
+    for i in range(0, n, chunk):
+        k = keys[i:i + chunk]
+        if k.shape[0] < chunk:  # pad the last chunk to the compiled shape
+            k = jnp.concatenate([k, keys[:chunk - k.shape[0]]])
+        _, st = reset(k, params)
+        parts.append(st)
+    jax.block_until_ready(parts)
+    pool = jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *parts) if len(parts) > 1 else parts[0]
+    return jax.block_until_ready(pool)
+
+
+def states_for(pool, n: int, env, params, recompute_obs: bool):
+    """A fresh (donatable) batch of ``n`` states: the pool's first ``n``, tiled beyond the pool;
+    with ``recompute_obs``, ``env``'s own cached reset observation (another ray caster or backend)."""
+    import jax
+    import jax.numpy as jnp
+
+    p = jax.tree.leaves(pool)[0].shape[0]
+    if n <= p:
+        st = jax.tree.map(lambda x: jnp.array(x[:n], copy=True), pool)
+    else:
+        reps = -(-n // p)
+        st = jax.tree.map(lambda x: jnp.tile(x, (reps,) + (1,) * (x.ndim - 1))[:n], pool)
+    if recompute_obs:
+        obs = jax.jit(jax.vmap(env.observation, in_axes=(0, 0, None)))(
+            jax.random.split(jax.random.PRNGKey(7), n), st, params)
+        st = st.replace(reset_obs=obs)
+    return jax.block_until_ready(st)
+
+
+def batch_sharding(n: int):
+    """NamedSharding of the env batch over all devices (None on one device or if n doesn't divide)."""
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    devs = jax.devices()
+    if len(devs) == 1 or n % len(devs):
+        return None
+    return NamedSharding(Mesh(devs, ("batch",)), PartitionSpec("batch"))
+
+
+def make_rollout(env, params, n: int, steps: int):
+    """``jit(rollout)``, ``rollout(state, key) -> (state, checksum [n], episodes ended [n])``:
+    ``steps`` steps of ``n`` envs with uniform random actions, the state donated."""
+    import jax
+    import jax.numpy as jnp
+    from jaxnav.types import NUM_ACTIONS
+
+    sharding = batch_sharding(n)
+    shard = (lambda x: jax.lax.with_sharding_constraint(x, sharding)) if sharding is not None else (lambda x: x)
+
+    def env_step(k, s):
+        ka, ks = jax.random.split(k)
+        a = jax.random.randint(ka, (), 0, NUM_ACTIONS)
+        obs, s, r, term, trunc, _ = env.step(ks, s, a, params)
+        return s, obs.sum() + r, (term | trunc).astype(jnp.int32)
+
+    vstep = jax.vmap(env_step)
+
+    def rollout(state, key):
+        def body(carry, k):
+            s, acc, done = carry
+            s, c, d = vstep(shard(jax.random.split(k, n)), s)
+            return (s, acc + c, done + d), None
+
+        init = (state, jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32))
+        (state, acc, done), _ = jax.lax.scan(body, init, jax.random.split(key, steps))
+        return state, acc, done
+
+    return jax.jit(rollout, donate_argnums=0)
+
+
+def time_calls(roll, state, key, repeats: int):
+    """One first call of ``roll`` (compile, if not yet, + run), then ``repeats`` timed calls, each
+    on the state the last one returned (donated). Returns (first call s, [timed call s], episodes
+    ended over all calls); raises if the observation checksum went non-finite."""
+    import jax
+    import jax.numpy as jnp
+
+    t0 = time.perf_counter()
+    state, acc, done = roll(state, key)
+    jax.block_until_ready((state, acc, done))
+    first = time.perf_counter() - t0
+    times, total_done = [], int(done.sum())
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        state, acc, done = roll(state, jax.random.PRNGKey(100 + i))
+        jax.block_until_ready((state, acc, done))
+        times.append(time.perf_counter() - t0)
+        total_done += int(done.sum())
+    if not bool(jnp.isfinite(acc).all()):
+        raise FloatingPointError("non-finite observation checksum")
+    return first, times, total_done
+
+
+def rate_row(n: int, steps: int, repeats: int, times: list[float], first: float, lower_s: float,
+             compile_s: float) -> dict:
+    """The timing fields of one ``make_rollout`` measurement: best / median steps/s and the rest."""
+    best, med = min(times), statistics.median(times)
+    return {"status": "ok", "n_envs": n, "steps_per_call": steps, "repeats": repeats,
+            "best_s": best, "median_s": med,
+            "steps_per_s_best": n * steps / best, "steps_per_s_median": n * steps / med,
+            "first_call_s": first, "lower_s": lower_s, "compile_s": compile_s}
