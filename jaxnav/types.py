@@ -105,6 +105,10 @@ class EnvParams:
     # Motion model (wheel slip, thesis §4.5.1).
     heading_noise: float = struct.field(pytree_node=False, default=0.0)  # std of the executed turn error (rad)
     step_noise: float = struct.field(pytree_node=False, default=0.0)  # std of the executed step, as a fraction of step_length
+    # Collisions: True = the disc swept along each step is tested against the boxes (exact; a 1 m
+    # step cannot pass a corner closer than d_col), False = the step's end point only (the
+    # thesis's discrete check, kept for comparisons; world.swept_collision).
+    swept_collision: bool = struct.field(pytree_node=False, default=True)
     # Dynamic obstacles.
     disc_speed: float = 0.0  # |v| of each disc (m per step); 0 = static discs
     disc_radius: float = 1.0

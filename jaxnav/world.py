@@ -53,6 +53,15 @@ def clearance(pos: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Ar
     return d - params.robot_radius
 
 
+def swept_collision(a: jax.Array, b: jax.Array, m: Map, params: EnvParams) -> jax.Array:
+    """Whether the robot disc, moved along the segment a→b, comes within ``d_col`` of a box: the
+    exact swept test (``geometry.swept_disc_boxes`` with radius r + d_col). The border needs no
+    sweep (the map is convex: both ends inside means the whole segment is) and moving discs are
+    tested at the step's end (``clearance``)."""
+    hit, _ = geometry.swept_disc_boxes(a, b, m.boxes, m.box_valid, params.robot_radius + params.d_col)
+    return jnp.any(hit)
+
+
 def state_property(d_ro: jax.Array, d_rt: jax.Array, params: EnvParams) -> jax.Array:
     """Eq. 5.14 with SPEC §1's precedence: FS, then WS, then DS, CS, SS (d_bou = R)."""
     return jnp.select(
