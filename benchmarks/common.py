@@ -228,12 +228,11 @@ def save_results(name: str, rows: list[dict], meta: dict, markdown_table: str,
 
 
 def optimal_lengths(params):
-    """``jit(vmap(evaluation.optimal_length))`` over a batch of maps: L* (m) of each, for SPL."""
-    import jax
-
+    """L* (m) of each map of a batch, for SPL: ``evaluation.optimal_lengths`` (the exact optimum,
+    cached by map content), as a function of the batched maps."""
     from jaxnav import evaluation
 
-    return jax.jit(jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution, params.robot_radius)))
+    return lambda maps: evaluation.optimal_lengths(maps, params)
 
 
 def tree_bytes(tree) -> int:

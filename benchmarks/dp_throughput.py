@@ -103,12 +103,12 @@ def planner_eval(profile: str, n: int, seed: int, round_trip: bool) -> dict:
         v = planner.plan(state.map)
         out, _ = evaluation.rollout(env, params, planner.policy(v), obs, state, jax.random.fold_in(keys[0], 1),
                                     params.max_steps)
-        l_opt = jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution, params.robot_radius))(state.map)
-        return out, l_opt * (2.0 if round_trip else 1.0)
+        l8 = jax.vmap(lambda m: evaluation.l8_length(m, params.resolution, params.robot_radius))(state.map)
+        return out, l8 * (2.0 if round_trip else 1.0), state.map
 
     t0 = time.perf_counter()
-    out, l_opt = jax.block_until_ready(run(evaluation.heldout_keys(seed, n)))
-    res = evaluation.summarize(jax.tree.map(np.asarray, out), np.asarray(l_opt))
+    out, l8, maps = jax.block_until_ready(run(evaluation.heldout_keys(seed, n)))
+    res = evaluation.summarize(jax.tree.map(np.asarray, out), evaluation.optimal_lengths(maps, params), np.asarray(l8))
     res["wall_time_s"] = time.perf_counter() - t0
     res["round_trip"] = round_trip
     return res

@@ -48,6 +48,8 @@ def parse_args(argv=None):
     p.add_argument("--n-envs", type=int, nargs="+", default=None,
                    help="numbers of parallel envs (default 1 64 1024 4096 16384; on a GPU also "
                         f"{' '.join(map(str, GPU_EXTRA_N))} where memory allows)")
+    p.add_argument("--collision", choices=("swept", "endpoint", "both"), default="swept",
+                   help="collision test of the step (EnvParams.swept_collision): the swept disc, the end point, or both side by side")
     p.add_argument("--steps", type=int, default=200, help="scan length (env steps per env) of one timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per point (best and median reported)")
     p.add_argument("--map-pool", type=int, default=16384, help="distinct maps drawn; larger N reuse them")
@@ -101,16 +103,16 @@ def measure(env, params, pool, n: int, steps: int, repeats: int, recompute_obs: 
 
 
 def markdown_table(rows: list[dict]) -> str:
-    head = ("| profile | raycast | devices | N | steps/s (best) | steps/s (median) | first call s (compile+run) "
+    head = ("| profile | raycast | collision | devices | N | steps/s (best) | steps/s (median) | first call s (compile+run) "
             "| lower s | compile s | state KB/env |")
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
         if r["status"] != "ok":
-            lines.append(f"| {r['profile']} | {r['raycast']} | {r.get('devices', 1)} | {r['n_envs']} | {r['status']} | | | | | "
+            lines.append(f"| {r['profile']} | {r['raycast']} | {r.get('collision', 'swept')} | {r.get('devices', 1)} | {r['n_envs']} | {r['status']} | | | | | "
                          f"{r.get('state_bytes_per_env', 0) / 1000:.1f} |")
             continue
         lines.append(
-            f"| {r['profile']} | {r['raycast']} | {r.get('devices', 1)} | {r['n_envs']} "
+            f"| {r['profile']} | {r['raycast']} | {r.get('collision', 'swept')} | {r.get('devices', 1)} | {r['n_envs']} "
             f"| {common.fmt_rate(r['steps_per_s_best'])} | {common.fmt_rate(r['steps_per_s_median'])} "
             f"| {r['first_call_s']:.2f} | {r['lower_s']:.2f} "
             f"| {r['compile_s']:.2f} | {r['state_bytes_per_env'] / 1000:.1f} |")
@@ -210,11 +212,13 @@ def main(argv=None):
         return table, targets, paths
 
     rows = []
-    for rc in raycasts:
+    collisions = ["swept", "endpoint"] if args.collision == "both" else [args.collision]
+    for rc, col in [(rc, col) for rc in raycasts for col in collisions]:
         env = env0 if rc == raycasts[0] else jaxnav.make(args.profile, raycast=rc)[0]
+        params_c = params.replace(swept_collision=col == "swept")
         for n in n_list:
             devices = len(jax.devices()) if common.batch_sharding(n) else 1
-            base = {"profile": args.profile, "raycast": rc, "devices": devices}
+            base = {"profile": args.profile, "raycast": rc, "collision": col, "devices": devices}
             need = 2 * per_env * n
             if mem_limit and need > args.mem_fraction * mem_limit:
                 row = {**base, "status": "skipped (memory)", "n_envs": n, "state_bytes_per_env": per_env}
@@ -222,7 +226,7 @@ def main(argv=None):
                       flush=True)
             else:
                 try:
-                    row = {**base, **measure(env, params, pool, n, args.steps, args.repeats, rc != raycasts[0])}
+                    row = {**base, **measure(env, params_c, pool, n, args.steps, args.repeats, rc != raycasts[0])}
                     print(f"  {rc:5s} N={n:>8d}  {common.fmt_rate(row['steps_per_s_best']):>15s} steps/s best "
                           f"({common.fmt_rate(row['steps_per_s_median'])} median)  "
                           f"first call {row['first_call_s']:.2f} s  lower {row['lower_s']:.2f} s  "

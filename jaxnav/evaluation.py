@@ -1,11 +1,12 @@
 """Evaluation of any policy on a seeded held-out map set (SPEC §3).
 
 Per episode: success, collision, timeout, path length, SPL (success × L* / max(L, L*)), steps
-and energy (distance + robot radius × |turning|). The optimal length L* is the shortest path from
-the start cell to the goal cell of the map's planning grid (``grid.shortest_path_length``:
-8-connected moves without corner cutting, obstacles grown by the robot radius), computed by
-``grid.fast_distance``; it equals value iteration's optimal cost-to-go (thesis Alg. 4.2, no
-slip) and the Bellman–Ford ``grid.bfs_distance`` bit for bit (tests/test_dp.py).
+and energy (distance + robot radius × |turning|). The optimal length L* is the exact optimum of
+the disc robot at any heading, from its true start to the success disc around the goal
+(``optimal``: a visibility graph around the boxes grown by r + d_col, the chamfered lower-bound
+model, so no path the robot drives is shorter; cached by map content). ``L8``, the 8-connected
+grid path between cell centres (``grid.shortest_path_length``, value iteration's own optimum),
+is reported beside it.
 Held-out maps come from their own key stream (``heldout_keys``), apart from training's.
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import grid
+from jaxnav import grid, optimal
 
 HELDOUT_STREAM = 0x4E41565F  # "NAV_": training keys never fold this in
 
@@ -27,10 +28,14 @@ def heldout_keys(seed: int, n: int) -> jax.Array:
     return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), HELDOUT_STREAM), n)
 
 
-def optimal_length(m, resolution: float, robot_radius: float, target=None) -> jax.Array:
-    """L* (m) that SPL divides by: ``grid.shortest_path_length`` (8-connected, no corner cutting, on
-    the planning grid); ``inf`` if unreachable. vmap over maps."""
+def l8_length(m, resolution: float, robot_radius: float, target=None) -> jax.Array:
+    """L8 (m): the 8-connected grid optimum (``grid.shortest_path_length``), jittable; vmap over maps."""
     return grid.shortest_path_length(m, resolution, robot_radius, target)
+
+
+def optimal_lengths(maps, params, model: str = "lower") -> np.ndarray:
+    """L* (m) of batched maps, for SPL: ``optimal.cached_lengths`` (host; doubled for a round trip)."""
+    return optimal.cached_lengths(maps, params, model)
 
 
 def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0):
@@ -85,8 +90,9 @@ def mean_ci(x) -> tuple[float, float, float]:
     return m, m - h, m + h
 
 
-def summarize(out: dict, l_opt) -> dict:
-    """Rates with Wilson CIs, SPL and path statistics from ``rollout`` outputs."""
+def summarize(out: dict, l_opt, l8=None) -> dict:
+    """Rates with Wilson CIs, SPL (against ``l_opt``, L*) and path statistics from ``rollout``
+    outputs; with ``l8`` also the 8-connected optimum and SPL against it (``spl_l8``)."""
     out = {k: np.asarray(v) for k, v in out.items()}
     l_opt = np.asarray(l_opt, np.float64)
     n = int(out["success"].size)
@@ -106,32 +112,42 @@ def summarize(out: dict, l_opt) -> dict:
         res[k + "_successful"] = {"mean": m, "ci95": [lo, hi]}
     m, lo, hi = mean_ci(l_opt[ok])
     res["optimal_length"] = {"mean": m, "ci95": [lo, hi]}
+    if l8 is not None:
+        l8 = np.asarray(l8, np.float64)
+        ok8 = np.isfinite(l8) & (l8 > 0)
+        spl8 = np.where(succ & ok8, np.where(ok8, l8, 0) / np.maximum(np.where(ok8, l8, 1), length), 0.0)
+        m, lo, hi = mean_ci(spl8[ok8])
+        res["spl_l8"] = {"mean": m, "ci95": [lo, hi]}
+        m, lo, hi = mean_ci(l8[ok8])
+        res["l8_length"] = {"mean": m, "ci95": [lo, hi]}
     return res
 
 
 def evaluate_policy(env, params, policy: Callable, keys: jax.Array, batch: int = 1000, record: int = 0):
     """One episode of ``policy`` on each held-out map of ``keys``, in jitted batches of ``batch`` maps.
 
-    Returns ``(summary, first)``: ``summarize`` of all episodes (SPL against ``optimal_length``,
-    doubled for a round trip) and, for the first ``record`` maps of the first batch,
-    ``(maps, positions [record, max_steps + 1, 2], per-episode outputs)`` for figures.
+    Returns ``(summary, first)``: ``summarize`` of all episodes (SPL against L*, ``optimal_lengths``,
+    and against L8, both doubled for a round trip) and, for the first ``record`` maps of the first
+    batch, ``(maps, positions [record, max_steps + 1, 2], per-episode outputs)`` for figures.
     """
     def run(k):
         obs, state = jax.vmap(env.reset, in_axes=(0, None))(k, params)
         out, traj = rollout(env, params, policy, obs, state, jax.random.fold_in(k[0], 1), params.max_steps, record)
-        l_opt = jax.vmap(lambda m: optimal_length(m, params.resolution, params.robot_radius))(state.map)
+        l8 = jax.vmap(lambda m: l8_length(m, params.resolution, params.robot_radius))(state.map)
         if params.round_trip:
-            l_opt = 2.0 * l_opt
-        return out, traj, l_opt, jax.tree.map(lambda x: x[:record], state.map)
+            l8 = 2.0 * l8
+        return out, traj, l8, state.map
 
     fn = jax.jit(run)
-    outs, lopts, first = [], [], None
+    outs, lopts, l8s, first = [], [], [], None
     for i in range(0, keys.shape[0], batch):
-        o, traj, l_opt, maps = fn(keys[i:i + batch])
+        o, traj, l8, maps = fn(keys[i:i + batch])
         o = jax.tree.map(np.asarray, o)
         outs.append(o)
-        lopts.append(np.asarray(l_opt))
+        l8s.append(np.asarray(l8))
+        lopts.append(optimal_lengths(maps, params))
         if first is None:
-            first = (jax.tree.map(np.asarray, maps), np.asarray(traj), {k: v[:record] for k, v in o.items()})
+            first = (jax.tree.map(lambda x: np.asarray(x[:record]), maps), np.asarray(traj),
+                     {k: v[:record] for k, v in o.items()})
     out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
-    return summarize(out, np.concatenate(lopts)), first
+    return summarize(out, np.concatenate(lopts), np.concatenate(l8s)), first

@@ -54,12 +54,28 @@ def clearance(pos: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Ar
 
 
 def swept_collision(a: jax.Array, b: jax.Array, m: Map, params: EnvParams) -> jax.Array:
-    """Whether the robot disc, moved along the segment a→b, comes within ``d_col`` of a box: the
-    exact swept test (``geometry.swept_disc_boxes`` with radius r + d_col). The border needs no
-    sweep (the map is convex: both ends inside means the whole segment is) and moving discs are
-    tested at the step's end (``clearance``)."""
-    hit, _ = geometry.swept_disc_boxes(a, b, m.boxes, m.box_valid, params.robot_radius + params.d_col)
-    return jnp.any(hit)
+    """Whether the robot disc, moved along the segment a→b, comes within ``d_col`` of a box on the
+    way, given that it does not at either end (the env tests the end points with ``clearance``).
+
+    The distance between a segment and a box is reached at a segment end (to the box) or at a box
+    corner (to the segment), unless they intersect: so with both ends clear, the sweep collides
+    iff the segment crosses a box (``geometry.slab``) or passes within ρ = r + d_col of a corner.
+    Exact, and about half the work of the general ``geometry.swept_disc_boxes``. The border needs
+    no sweep (the map is convex) and moving discs are tested at the step's end.
+    """
+    rho2 = (params.robot_radius + params.d_col) ** 2
+    x0, y0, x1, y1 = m.boxes[0], m.boxes[1], m.boxes[2], m.boxes[3]
+    d = b - a
+    inv = geometry._safe_inv(d)
+    t_in, t_out = geometry.slab(a, inv[0], inv[1], x0, y0, x1, y1)
+    hit = jnp.maximum(t_in, 0.0) <= jnp.minimum(t_out, 1.0)
+    dd = jnp.maximum(d[0] * d[0] + d[1] * d[1], 1e-12)
+    for cx, cy in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)):
+        ex, ey = cx - a[0], cy - a[1]
+        t = jnp.clip((ex * d[0] + ey * d[1]) / dd, 0.0, 1.0)
+        ex, ey = ex - t * d[0], ey - t * d[1]
+        hit = hit | (ex * ex + ey * ey <= rho2)
+    return jnp.any(hit & m.box_valid)
 
 
 def state_property(d_ro: jax.Array, d_rt: jax.Array, params: EnvParams) -> jax.Array:

@@ -334,20 +334,25 @@ def small_batch():
     return env, params, obs, state
 
 
-def test_optimal_length_is_value_iteration(small_batch):
+def test_l8_is_value_iteration(small_batch):
+    """L8 (``grid.shortest_path_length``, Gauss–Seidel) equals value iteration's cost-to-go at the
+    start bit for bit, and the Bellman–Ford reference."""
     env, params, _, state = small_batch
-    l_eval = jax.jit(jax.vmap(lambda m: evaluation.optimal_length(m, params.resolution,
-                                                                  params.robot_radius)))(state.map)
+    l_eval = jax.jit(jax.vmap(lambda m: evaluation.l8_length(m, params.resolution, params.robot_radius)))(state.map)
     l_dp = jax.jit(jax.vmap(lambda m: grid.shortest_path_length(m, params.resolution, params.robot_radius)))(state.map)
 
-    def cross(m):                                       # the old L*: fast_distance on the same grid
+    def vi(m):
         free, t, s = grid.planning_grid(m, params.resolution, params.robot_radius)
-        return fast_distance(free, t)[s[0], s[1]] * params.resolution
+        return dp.value_iteration(free, t, dp.DPConfig(), params.resolution)[0][s[0], s[1]]
 
-    l_fd = jax.jit(jax.vmap(cross))(state.map)
+    def bfs(m):
+        free, t, s = grid.planning_grid(m, params.resolution, params.robot_radius)
+        return bfs_distance(free, t, free.size)[s[0], s[1]] * params.resolution
+
     np.testing.assert_array_equal(np.asarray(l_eval), np.asarray(l_dp))
     assert np.isfinite(np.asarray(l_dp)).all()
-    np.testing.assert_allclose(np.asarray(l_dp), np.asarray(l_fd), rtol=0, atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(l_dp), np.asarray(jax.jit(jax.vmap(vi))(state.map)))
+    np.testing.assert_array_equal(np.asarray(l_dp), np.asarray(jax.jit(jax.vmap(bfs))(state.map)))
     # straight-line bound: L* >= |goal - start| minus the two half cells
     d = np.linalg.norm(np.asarray(state.map.goal - state.map.start), axis=-1)
     assert (np.asarray(l_dp) >= d - SQ2 * params.resolution).all()

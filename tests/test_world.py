@@ -264,3 +264,52 @@ def test_env_reward_ss_cs_rows_and_back_step():
     assert r1 == 0.0 and r2 == 0.0
     np.testing.assert_allclose(np.asarray(s2.pos), np.asarray(p0.pos), atol=1e-5)
     assert float(s2.theta) == pytest.approx(0.0, abs=1e-6)
+
+
+# -- swept collisions (issue 11: a 1 m step must not pass a corner closer than d_col) ------------
+def test_swept_collision_against_dense_sampling():
+    """``world.swept_collision`` (with clear end points) equals a NumPy brute force that samples
+    the segment densely, on random segments near random boxes (cases within 2e-3 m of the
+    threshold are skipped: sampling cannot decide them)."""
+    rng = np.random.default_rng(0)
+    params = EnvParams()
+    rho = params.robot_radius + params.d_col
+    fn = jax.jit(jax.vmap(lambda a, b, bx: world.swept_collision(a, b, small_map().replace(
+        boxes=bx, box_valid=jnp.ones((bx.shape[1],), bool)), params)))
+    n, k = 400, 3
+    lo = rng.uniform(0, 6, (n, 2, k))
+    boxes = np.concatenate([lo, lo + rng.uniform(0.5, 3, (n, 2, k))], axis=1).astype(np.float32)  # [n, 4, k]
+    a = rng.uniform(-1, 9, (n, 2)).astype(np.float32)
+    ang = rng.uniform(-np.pi, np.pi, n)
+    b = (a + np.stack([np.cos(ang), np.sin(ang)], -1)).astype(np.float32)
+    t = np.linspace(0, 1, 4001)
+    pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]  # [n, T, 2]
+
+    def dist(p, bx):  # point-box distance [n, T, k]
+        gx = np.maximum(np.maximum(bx[:, None, 0] - p[..., 0:1], p[..., 0:1] - bx[:, None, 2]), 0)
+        gy = np.maximum(np.maximum(bx[:, None, 1] - p[..., 1:2], p[..., 1:2] - bx[:, None, 3]), 0)
+        return np.hypot(gx, gy).min(-1)
+
+    dmin = dist(pts, boxes)  # [n, T]
+    ends_clear = (dmin[:, 0] > rho) & (dmin[:, -1] > rho)
+    decided = np.abs(dmin.min(-1) - rho) > 2e-3
+    want = dmin.min(-1) <= rho
+    got = np.asarray(fn(jnp.asarray(a), jnp.asarray(b), jnp.asarray(boxes)))
+    use = ends_clear & decided
+    assert use.sum() > 100 and want[use].any() and (~want[use]).any()
+    np.testing.assert_array_equal(got[use], want[use])
+
+
+def test_step_past_a_corner_collides_only_when_swept():
+    """Both ends of the step keep d_ro > d_col, but the disc passes the corner (12, 17) at 0.525 m
+    from the centre (< r + d_col = 0.55): FS with the swept test, DS without."""
+    g = np.zeros(SMALL_SHAPE, np.int8)
+    g[16, 12] = WALL  # box [12, 13] x [16, 17]
+    m = small_map(g, start=(11.5, 17.45), goal=(28.0, 28.0))
+    theta = float(np.arctan2(0.15, 1.0))
+    env, p, _, _ = small()
+    for swept, want in ((True, FS), (False, DS)):
+        [(prev, _, state, _, term, _, info)] = run_env(m, theta, [0], p.replace(swept_collision=swept))
+        end = np.asarray(prev.pos) + np.array([np.cos(theta), np.sin(theta)])  # the step's end point
+        assert float(prev.clearance) > p.d_col and float(world.clearance(jnp.asarray(end, jnp.float32), m, prev.discs, p)) > p.d_col
+        assert int(info["prop"]) == want and bool(info["collision"]) == (want == FS) and term == (want == FS)
