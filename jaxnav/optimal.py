@@ -118,8 +118,9 @@ def _nodes(m, rho: float, size: jax.Array, model: str):
     return jnp.concatenate([start[None], pts]), jnp.concatenate([jnp.ones((1,), bool), keep])
 
 
-def _graph_length(pts: jax.Array, keep: jax.Array, m, goal: jax.Array, rho: float, d_win: float, model: str):
-    """Dijkstra on the visibility graph of the nodes ``pts`` [N, 2] (node 0 the start)."""
+def _graph(pts: jax.Array, keep: jax.Array, m, goal: jax.Array, rho: float, d_win: float, model: str):
+    """Dijkstra on the visibility graph of the nodes ``pts`` [N, 2] (node 0 the start): (distance
+    from the start [N], predecessor [N], goal term [N], end point on the disc [N, 2])."""
     frames = _frames(m.boxes, rho, model, EPS)
     n = pts.shape[0]
     free = jax.vmap(lambda a: jax.vmap(lambda b: segment_free(a, b, frames, m.box_valid))(pts))(pts)  # [N, N]
@@ -132,13 +133,20 @@ def _graph_length(pts: jax.Array, keep: jax.Array, m, goal: jax.Array, rho: floa
     tail = jnp.where(keep & end_free, jnp.maximum(dg - d_win, 0.0), _INF)
 
     def pop(_, c):
-        dist, done = c
+        dist, pred, done = c
         u = jnp.argmin(jnp.where(done, _INF, dist))
         done = done.at[u].set(True)
-        return jnp.minimum(dist, dist[u] + w[u]), done
+        cand = dist[u] + w[u]
+        better = cand < dist
+        return jnp.where(better, cand, dist), jnp.where(better, u, pred), done
 
     dist0 = jnp.full((n,), _INF, jnp.float32).at[0].set(0.0)
-    dist, _ = jax.lax.fori_loop(0, n, pop, (dist0, ~keep))
+    dist, pred, _ = jax.lax.fori_loop(0, n, pop, (dist0, jnp.zeros((n,), jnp.int32), ~keep))
+    return dist, pred, tail, end
+
+
+def _graph_length(pts, keep, m, goal, rho: float, d_win: float, model: str):
+    dist, _, tail, _ = _graph(pts, keep, m, goal, rho, d_win, model)
     return jnp.min(dist + tail)
 
 
@@ -190,9 +198,11 @@ def cache_key(maps, params, model: str) -> str:
 
 
 def cached_lengths(maps, params, model: str = "lower", cache_dir=None) -> np.ndarray:
-    """``lengths`` (doubled for a round trip), read from / written to ``cache_dir`` (default
+    """``lengths``, read from / written to ``cache_dir`` (default
     ``~/.cache/jaxnav/optimal``) under the content hash of the maps, so a second evaluation of the
-    same held-out set reuses it."""
+    same held-out set reuses it. For a round trip the return leg adds L(goal → start's disc) − d_win:
+    a return from any point p of the goal's disc is at least that long, as g → p is a straight move
+    inside the goal's disc (free space around every goal: the generators clear it)."""
     d = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "jaxnav" / "optimal"
     path = d / f"{cache_key(maps, params, model)}.npy"
     if path.exists():
@@ -201,8 +211,9 @@ def cached_lengths(maps, params, model: str = "lower", cache_dir=None) -> np.nda
         except (OSError, ValueError):
             path.unlink(missing_ok=True)  # a corrupt cache entry is recomputed
     out = lengths(maps, params, model)
-    if params.round_trip:
-        out = 2.0 * out  # out and back (the return leg's bound, by symmetry of the start and goal discs)
+    if params.round_trip:  # and back: from the goal's disc to the start's disc
+        back = lengths(maps.replace(start=maps.goal), params, model, target=maps.start)
+        out = out + np.maximum(back - params.d_win, 0.0)
     try:
         d.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npy")
@@ -211,3 +222,24 @@ def cached_lengths(maps, params, model: str = "lower", cache_dir=None) -> np.nda
     except OSError:
         pass  # an unwritable cache only costs the recomputation
     return out
+
+
+def path(m, params, model: str = "lower") -> np.ndarray:
+    """The optimal polyline [n, 2] (start, corners, the point on the goal's success disc) of one
+    unbatched map ``m``, for figures (``viewer``); empty [0, 2] if the goal cannot be reached."""
+    if model not in MODELS:
+        raise ValueError(f"model={model!r}: allowed values are {', '.join(map(repr, MODELS))}")
+    rho, d_win = float(params.robot_radius + params.d_col), float(params.d_win)
+    maps = jax.tree.map(lambda x: x[None], m)
+    pts, keep = _prune(maps, rho, float(params.resolution), model)
+    dist, pred, tail, end = jax.jit(_graph, static_argnames=("rho", "d_win", "model"))(
+        pts[0], keep[0], m, m.goal, rho=rho, d_win=d_win, model=model)
+    dist, pred, tail, end, pts = map(np.asarray, (dist, pred, tail, end, pts[0]))
+    total = dist + tail
+    last = int(np.argmin(total))
+    if not np.isfinite(total[last]):
+        return np.zeros((0, 2), np.float32)
+    chain = [last]
+    while chain[-1] != 0 and len(chain) <= len(pts):
+        chain.append(int(pred[chain[-1]]))
+    return np.concatenate([pts[chain[::-1]], end[last][None]]).astype(np.float32)

@@ -378,3 +378,7 @@ def test_planner_reaches_the_goal_round_trip(small_batch):
     l_opt = 2 * np.asarray(jax.vmap(lambda m: grid.shortest_path_length(m, params.resolution, params.robot_radius))(state.map))
     res = evaluation.summarize(out, l_opt)
     assert res["spl"]["mean"] > 0.9, res["spl"]
+    # No driven path (swept collisions) is shorter than the exact optimum, out and back.
+    l_star = evaluation.optimal_lengths(state.map, params)
+    assert np.all(np.asarray(out["path_length"]) >= l_star - 1e-3), (np.asarray(out["path_length"]), l_star)
+    assert np.all(l_star <= l_opt)

@@ -1,7 +1,7 @@
 """The exact optimum L* (``jaxnav.optimal``) against an independent NumPy reference (a visibility
 graph over every polygon vertex, separating-axis segment tests in float64, heapq Dijkstra), a
-hand-worked map, its bounds (straight line, the 8-connected L8, lower <= upper), and the paths
-the value-iteration oracle actually drives in the env (with swept collisions none is shorter)."""
+hand-worked map and its bounds (straight line, the 8-connected L8, lower <= upper). That no path
+the oracle drives is shorter is tested with its rollouts in tests/test_dp.py."""
 from __future__ import annotations
 
 import heapq
@@ -135,21 +135,6 @@ def test_bounds_on_held_out_maps(small_maps):
     assert np.all(up <= l8 + math.sqrt(2) / 2 * params.resolution)
 
 
-def test_no_driven_path_is_shorter(small_maps):
-    """The oracle drives the env (swept collisions): every successful path is >= the lower bound."""
-    from jaxnav.planners.vi_planner import VIPlanner
-
-    env, params, st = small_maps
-    obs, st = jax.vmap(env.reset, in_axes=(0, None))(evaluation.heldout_keys(5, 12), params)
-    planner = VIPlanner(env, params)
-    out, _ = jax.jit(lambda o, s: evaluation.rollout(env, params, planner.policy(planner.plan(s.map)), o, s,
-                                                     jax.random.PRNGKey(0), params.max_steps))(obs, st)
-    lo = optimal.lengths(st.map, params, "lower")
-    ok = np.asarray(out["success"])
-    assert ok.mean() > 0.8
-    assert np.all(np.asarray(out["path_length"])[ok] >= lo[ok] - 1e-3)
-
-
 def test_cache_round_trip(small_maps, tmp_path):
     env, params, st = small_maps
     a = optimal.cached_lengths(st.map, params, cache_dir=tmp_path)
@@ -161,3 +146,13 @@ def test_cache_round_trip(small_maps, tmp_path):
     np.testing.assert_array_equal(optimal.cached_lengths(st.map, params, cache_dir=tmp_path), a)
     with pytest.raises(ValueError, match="model='exact': allowed values are 'lower', 'upper'"):
         optimal.lengths(st.map, params, "exact")
+
+
+def test_path_polyline_has_the_optimal_length(small_maps):
+    env, params, st = small_maps
+    lo = optimal.lengths(st.map, params, "lower")
+    for i in range(3):
+        p = optimal.path(jax.tree.map(lambda x: x[i], st.map), params)
+        assert np.allclose(p[0], np.asarray(st.map.start[i]))
+        assert abs(np.linalg.norm(p[-1] - np.asarray(st.map.goal[i])) - params.d_win) < 1e-3
+        np.testing.assert_allclose(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=-1)), lo[i], rtol=1e-5)
