@@ -5,10 +5,13 @@
 ``--backend mjx`` swaps the world backend for any learner.
 Writes ``runs/<run-name>/``: config.json, metrics.jsonl, Orbax checkpoints, Fig. 5.3/5.4 plots.
 ``--resume runs/<run-name>`` continues from the latest checkpoint; Ctrl-C saves one first.
+An existing ``--run-name`` is refused unless ``--resume`` or ``--overwrite`` is given; a run
+folder is locked while a process trains in it. Errors are one line ``error: ...``, exit status 2.
 """
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -36,6 +39,10 @@ class Common:
     """where run folders go"""
     resume: Optional[Path] = None
     """continue the run in this folder from its latest checkpoint (other options are taken from it)"""
+    overwrite: bool = False
+    """replace an existing run folder of the same --run-name (its old files are removed first)"""
+    fallback: bool = False
+    """with --resume: if the latest checkpoint fails verification, continue from the latest earlier one that passes"""
     chunk: int = 250
     """update steps per jitted chunk (progress, metrics and checkpoint granularity)"""
     checkpoint_every: int = 4
@@ -67,52 +74,101 @@ def _args_class():
     return cls
 
 
-def main(argv=None) -> int:
-    args = tyro.cli(_args_class(), args=argv)
-    from jaxnav.run import checkpoint
+def fail(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
 
+
+def _writable_dir(path: Path) -> str | None:
+    """Why ``path`` cannot hold run folders, or None (it is created if missing)."""
+    import tempfile
+
+    if path.exists() and not path.is_dir():
+        return "it is a file, not a folder"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as e:
+        return f"cannot write there ({e.strerror or e.__class__.__name__})"
+    return None
+
+
+def main(argv=None) -> int:
+    """The CLI: every error is one line ``error: ...`` on stderr with exit status 2 (an unexpected
+    exception too; ``JAXNAV_TRACEBACK=1`` shows its traceback instead)."""
+    try:
+        return _main(argv)
+    except Exception as e:
+        if os.environ.get("JAXNAV_TRACEBACK"):
+            raise
+        first = (str(e).strip().splitlines() or [""])[0][:300]
+        return fail(f"{type(e).__name__}: {first} (JAXNAV_TRACEBACK=1 shows the traceback)")
+
+
+def _main(argv=None) -> int:
+    args = tyro.cli(_args_class(), args=argv)
+    from jaxnav.run import checkpoint, files
+
+    checkpoint.quiet()
     if args.chunk < 1:
-        print(f"error: --chunk={args.chunk}: allowed values are integers >= 1", file=sys.stderr)
-        return 2
+        return fail(f"--chunk={args.chunk}: allowed values are integers >= 1")
     if args.checkpoint_every < 1:
-        print(f"error: --checkpoint-every={args.checkpoint_every}: allowed values are integers >= 1", file=sys.stderr)
-        return 2
+        return fail(f"--checkpoint-every={args.checkpoint_every}: allowed values are integers >= 1")
+    if args.resume is not None and args.overwrite:
+        return fail("--overwrite replaces a run and --resume continues one: give one of them")
+    if args.fallback and args.resume is None:
+        return fail("--fallback applies to --resume (a fresh run has no checkpoint to fall back from)")
+    if args.run_name is not None and (args.run_name in ("", ".", "..") or Path(args.run_name).name != args.run_name):
+        return fail(f"--run-name={args.run_name!r}: allowed values are folder names without '/' (not '.' or '..')")
     from jaxnav.run import sharding
 
     try:
         sharding.initialize(args.distributed, args.coordinator, args.num_processes, args.process_id)
         n_dev = len(sharding.select_devices(args.devices))
     except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        return fail(str(e))
     cfg = getattr(args, args.algo)
     if args.backend is not None:
         cfg = dataclasses.replace(cfg, backend=args.backend)
     try:
         cfg.validate()
     except ValueError as e:
-        print(f"error: {e}".replace("--", f"--{args.algo}."), file=sys.stderr)
-        return 2
+        return fail(str(e).replace("--", f"--{args.algo}."))
     if args.resume is None and cfg.n_envs % n_dev:
-        print(f"error: --{args.algo}.n-envs={cfg.n_envs} does not divide by the {n_dev} devices: allowed values "
-              f"are multiples of {n_dev} (or pass --devices with a divisor of {cfg.n_envs})", file=sys.stderr)
-        return 2
+        return fail(f"--{args.algo}.n-envs={cfg.n_envs} does not divide by the {n_dev} devices: allowed values "
+                    f"are multiples of {n_dev} (or pass --devices with a divisor of {cfg.n_envs})")
     if args.resume is not None:
         run_dir = args.resume
+        if not run_dir.is_dir():
+            return fail(f"--resume {run_dir}: no run folder there")
     else:
+        why = _writable_dir(args.runs_dir)
+        if why is not None:
+            return fail(f"--runs-dir={args.runs_dir}: {why}; allowed values are writable folders")
         name = args.run_name or f"{cfg.env.replace(':', '_').replace('/', '_')}__{args.algo}__{args.seed}__{int(time.time())}"
         run_dir = args.runs_dir / name
     try:
         t0 = time.time()
         trainer.train(run_dir, args.algo, dataclasses.asdict(cfg), args.seed, chunk=args.chunk,
                       checkpoint_every=args.checkpoint_every, resume=args.resume is not None, progress=args.progress,
-                      devices=args.devices)
-    except (checkpoint.CheckpointError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+                      devices=args.devices, overwrite=args.overwrite, fallback=args.fallback)
+    except trainer.RunExists:
+        return fail(f"run folder {run_dir} already exists: use --resume {run_dir} to continue it or --overwrite "
+                    f"to replace it")
+    except trainer.AlreadyComplete as e:
+        print(f"{e}\nevaluate with: python eval.py {run_dir}")
+        return 0
     except KeyboardInterrupt:
         print(f"resume with: python train.py --resume {run_dir}", file=sys.stderr)
         return 130
+    except trainer.TrainingDiverged as e:
+        return fail(f"{e}; the run folder is {run_dir}")
+    except (checkpoint.CheckpointError, files.RunLocked, ValueError, OSError) as e:
+        msg = str(e)
+        if isinstance(e, OSError) and not isinstance(e, trainer.RunFolderError):
+            msg = f"{e.strerror or e}" + (f": {e.filename}" if getattr(e, "filename", None) else "")
+        return fail(msg.splitlines()[0] if msg else type(e).__name__)
     print(f"trained in {time.time() - t0:.1f} s -> {run_dir}\nevaluate with: python eval.py {run_dir}")
     return 0
 

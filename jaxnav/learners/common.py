@@ -62,6 +62,18 @@ class LearnerConfig:
     """reward per step length of progress toward the goal, added to either reward"""
 
     def validate_common(self) -> None:
+        # Every float setting (a learner's own fields too) must be a finite float32: inf or nan
+        # would train to a NaN loss or be written to config.json as a non-JSON token.
+        import dataclasses
+        import math
+
+        float32_max = 3.4028234663852886e38
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            vals = v if isinstance(v, (tuple, list)) else (v,)
+            floats = [x for x in vals if isinstance(x, float)]
+            need(self, all(math.isfinite(x) and abs(x) <= float32_max for x in floats), f.name,
+                 "finite numbers (|x| <= 3.4e38, float32)")
         need(self, self.exploration in ("boltzmann", "epsilon"), "exploration", "'boltzmann', 'epsilon'")
         need(self, self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
         need(self, self.progress_weight >= 0, "progress_weight", ">= 0")

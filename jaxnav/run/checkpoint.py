@@ -1,32 +1,130 @@
 """Orbax checkpoints of a runner state, with a JSON metadata item (Brax checkpoint style).
 
 Layout: ``<run>/checkpoints/<update>/{state,meta}``. ``meta`` holds ``format_version``, the
-algorithm, its config and the update count. Restores go through an abstract tree
-(``jax.eval_shape`` of a fresh init), so shapes and dtypes are checked against the config.
+algorithm, its config, the update count and ``checksums``: for every saved array leaf its tree
+path, dtype, shape and a CRC-32 of (dtype, shape, bytes). Restores go through an abstract tree
+(``jax.eval_shape`` of a fresh init), so shapes and dtypes are checked against the config, and
+every array read back is checked against its checksum: a flipped byte in the array files is a
+``CheckpointError`` naming the step and the array, never a silently different policy.
+``restore(..., fallback=True)`` (the ``--fallback`` flag) goes back to the latest earlier step
+that verifies, saying so; without it a corrupt step is an error.
 Orbax writes each step to a temporary folder and renames it when complete: a crash mid-save
 leaves a ``*.orbax-checkpoint-tmp*`` folder, which is never taken as a checkpoint and is
 removed at the next save.
+Errors are one line: Orbax's own error logs and the "Event loop is closed" tracebacks its
+reader threads print after a failed read are kept off the terminal (``quiet``).
 """
 from __future__ import annotations
 
+import contextlib
+import logging
+import re
 import shutil
+import sys
+import zlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: meta holds per-array checksums
+READABLE_VERSIONS = (1, 2)  # 1: written before checksums; restored unverified, with a warning
 
 
 class CheckpointError(RuntimeError):
-    """A missing, partial or incompatible checkpoint (the message says which and why)."""
+    """A missing, partial, corrupt or incompatible checkpoint (the message says which and why)."""
 
 
 def _abs(path) -> Path:
     return Path(path).expanduser().resolve()
 
 
+def _one_line(e: BaseException, limit: int = 240) -> str:
+    """The first line of an exception's message, without TensorStore's spec dump, at most ``limit`` chars."""
+    s = (str(e).strip().splitlines() or [type(e).__name__])[0]
+    s = s.split(" See full TensorStore details")[0]
+    return s if len(s) <= limit else s[:limit] + " ..."
+
+
+# ------------------------------------------------------------------------------------------
+# Noise
+# ------------------------------------------------------------------------------------------
+def _drop_closed_loop(default):
+    def hook(u):
+        if isinstance(u.exc_value, RuntimeError) and "Event loop is closed" in str(u.exc_value):
+            return  # a TensorStore read finishing after Orbax gave up on a failed restore
+        default(u)
+
+    return hook
+
+
+def quiet() -> None:
+    """Keep Orbax/absl noise off the terminal (the CLIs call this once): absl logs only fatal
+    messages, and the "Event loop is closed" tracebacks of TensorStore reads that finish after a
+    failed restore are dropped (other unraisable exceptions are still printed)."""
+    try:
+        from absl import logging as absl_logging
+
+        absl_logging.set_verbosity(absl_logging.FATAL)
+    except ImportError:  # pragma: no cover
+        pass
+    logging.getLogger("absl").setLevel(logging.CRITICAL)
+    if not getattr(sys.unraisablehook, "_jaxnav_quiet", False):
+        sys.unraisablehook = _drop_closed_loop(sys.unraisablehook)
+        sys.unraisablehook._jaxnav_quiet = True
+
+
+@contextlib.contextmanager
+def _muted():
+    """Orbax logs a traceback (through absl) before raising; the raised error is reported instead."""
+    log = logging.getLogger("absl")
+    old = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        log.setLevel(old)
+
+
+# ------------------------------------------------------------------------------------------
+# Checksums
+# ------------------------------------------------------------------------------------------
+def leaf_paths(tree: Any) -> list[str]:
+    """Readable tree paths of the leaves (``.params['params']['Dense_0']['kernel']``), flatten order."""
+    return [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+def _host(x) -> np.ndarray:
+    if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
+        x = jax.random.key_data(x)
+    return np.ascontiguousarray(np.asarray(x))
+
+
+def crc32(x) -> str:
+    """CRC-32 (hex) of an array's dtype, shape and bytes."""
+    a = _host(x)
+    c = zlib.crc32(f"{a.dtype.str}{a.shape}".encode())
+    return f"{zlib.crc32(memoryview(a).cast('B'), c):08x}"
+
+
+def checksums(tree: Any) -> dict:
+    """``{item key: {path, dtype, shape, crc32}}`` of the saved (non-empty) leaves. A leaf spread
+    over several hosts (not fully addressable here) gets ``crc32: None`` and is not verified."""
+    out = {}
+    for i, (path, x) in enumerate(zip(leaf_paths(tree), jax.tree.leaves(tree))):
+        if x.size == 0:
+            continue
+        whole = getattr(x, "is_fully_addressable", True)
+        out[f"{i:05d}"] = {"path": path, "dtype": str(x.dtype), "shape": list(x.shape),
+                           "crc32": crc32(x) if whole else None}
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Saving
+# ------------------------------------------------------------------------------------------
 def clean_partial(directory) -> list[Path]:
     """Remove half-written checkpoint folders left by a crash mid-save; returns what was removed."""
     d = _abs(directory)
@@ -51,13 +149,20 @@ def _to_items(tree: Any) -> dict:
 
 
 def save(mngr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
-    """Save ``state`` and ``meta`` at ``step`` and wait until it is on disk."""
-    meta = dict(meta, format_version=FORMAT_VERSION, step=int(step))
-    mngr.save(int(step), args=ocp.args.Composite(state=ocp.args.StandardSave(_to_items(state)),
-                                                 meta=ocp.args.JsonSave(meta)), force=True)
-    mngr.wait_until_finished()
+    """Save ``state`` and ``meta`` (plus the arrays' checksums) at ``step`` and wait until it is on disk."""
+    meta = dict(meta, format_version=FORMAT_VERSION, step=int(step), checksums=checksums(state))
+    try:
+        with _muted():
+            mngr.save(int(step), args=ocp.args.Composite(state=ocp.args.StandardSave(_to_items(state)),
+                                                         meta=ocp.args.JsonSave(meta)), force=True)
+            mngr.wait_until_finished()
+    except Exception as e:  # full disk, unwritable folder, ...
+        raise CheckpointError(f"could not save checkpoint step {step} in {mngr.directory}: {_one_line(e)}") from None
 
 
+# ------------------------------------------------------------------------------------------
+# Reading
+# ------------------------------------------------------------------------------------------
 def complete_steps(directory) -> list[int]:
     """Steps with a finished checkpoint (temporary folders excluded)."""
     d = _abs(directory)
@@ -70,9 +175,7 @@ def complete_steps(directory) -> list[int]:
     return sorted(steps)
 
 
-def read_meta(directory, step: int | None = None) -> tuple[int, dict]:
-    """(step, meta) of the given or latest complete checkpoint; CheckpointError if none is usable."""
-    d = _abs(directory)
+def _steps(d: Path, step: int | None) -> tuple[list[int], int]:
     if not d.exists():
         raise CheckpointError(f"no checkpoint directory at {d}")
     steps = complete_steps(d)
@@ -84,38 +187,119 @@ def read_meta(directory, step: int | None = None) -> tuple[int, dict]:
         step = steps[-1]
     elif step not in steps:
         raise CheckpointError(f"no complete checkpoint for step {step} in {d}; available steps: {steps}")
+    return steps, step
+
+
+def read_meta(directory, step: int | None = None) -> tuple[int, dict]:
+    """(step, meta) of the given or latest complete checkpoint; CheckpointError if none is usable."""
+    d = _abs(directory)
+    _, step = _steps(d, step)
     mngr = ocp.CheckpointManager(d, item_names=("state", "meta"))
     try:
-        meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+        with _muted():
+            meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
     except Exception as e:  # corrupt JSON or missing files
-        raise CheckpointError(f"checkpoint {d / str(step)} has unreadable metadata: {e}") from e
+        raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) has unreadable metadata: "
+                              f"{_one_line(e)}") from None
     finally:
         mngr.close()
     version = meta.get("format_version") if isinstance(meta, dict) else None
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise CheckpointError(f"checkpoint {d / str(step)} has format_version={version!r}; this jaxnav reads "
-                              f"format_version={FORMAT_VERSION}")
+                              f"format_version {', '.join(map(str, READABLE_VERSIONS))}")
+    if version >= 2 and not isinstance(meta.get("checksums"), dict):
+        raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) has no array checksums in its metadata")
     return step, meta
 
 
-def restore(directory, abstract_state: Any, step: int | None = None) -> tuple[Any, dict]:
-    """Restore (state, meta) through the abstract tree ``abstract_state`` (shapes/dtypes checked)."""
-    step, meta = read_meta(directory, step)
-    d = _abs(directory)
-    mngr = ocp.CheckpointManager(d, item_names=("state", "meta"))
+def _item_path(key: str, meta: dict, paths: list[str]) -> str:
+    stored = (meta.get("checksums") or {}).get(key, {})
+    return stored.get("path") or (paths[int(key)] if int(key) < len(paths) else f"item {key}")
+
+
+def _restore_step(d: Path, abstract_state: Any, step: int, warn: Callable[[str], None]) -> tuple[Any, dict]:
+    step, meta = read_meta(d, step)
     leaves, treedef = jax.tree.flatten(abstract_state)
+    paths = leaf_paths(abstract_state)
     # Leaves without a sharding restore onto the first local device, whatever layout saved them
     # (a checkpoint written on a 4-device mesh restores on one device and vice versa).
     one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     target = _to_items([jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None) or one)
                         for x in leaves])
+    sums = meta.get("checksums")
+    if isinstance(sums, dict):
+        for key, want in sums.items():  # the saved tree must be this config's tree
+            if key not in target or int(key) >= len(paths) or want.get("path") != paths[int(key)]:
+                raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's "
+                                      f"state: array {want.get('path')} (item {key}) has no place in it")
+            t = target[key]
+            if list(want.get("shape", [])) != list(t.shape) or want.get("dtype") != str(t.dtype):
+                raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's "
+                                      f"state: array {want['path']} is {want.get('dtype')}{list(want.get('shape', []))}"
+                                      f" there, {t.dtype}{list(t.shape)} in this config")
+    mngr = ocp.CheckpointManager(d, item_names=("state", "meta"))
     try:
-        items = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
-        full = [items[f"{i:05d}"] if x.size > 0 else jax.numpy.zeros(x.shape, x.dtype) for i, x in enumerate(leaves)]
-        state = jax.tree.unflatten(treedef, full)
+        with _muted():
+            items = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
     except Exception as e:
-        raise CheckpointError(f"checkpoint {d / str(step)} does not match this config's state "
-                              f"(incompatible or corrupt): {str(e).splitlines()[0][:300]}") from e
+        chain, x = [], e
+        while x is not None and len(chain) < 20:
+            chain.append(x)
+            x = x.__cause__ or x.__context__
+        m = re.search(r"""["'](\d{5})/""", " ".join(str(c) for c in chain))
+        where = f": cannot read array {_item_path(m.group(1), meta, paths)}" if m else ""
+        reason = re.sub(r' in OCDBT database at local file "[^"]*"', "", _one_line(chain[-1]))
+        what = "is corrupt" if isinstance(sums, dict) else "is corrupt or does not match this config's state"
+        raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) {what}{where} ({reason})") from None
     finally:
         mngr.close()
-    return state, meta
+    if isinstance(sums, dict):
+        for key, want in sums.items():
+            if want.get("crc32") is None or not getattr(items[key], "is_fully_addressable", True):
+                continue
+            got = crc32(items[key])
+            if got != want["crc32"]:
+                raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) is corrupt: array "
+                                      f"{want.get('path')} fails its checksum (stored crc32 {want['crc32']}, "
+                                      f"read {got})")
+    else:
+        warn(f"checkpoint step {step} was written before checksums (format_version "
+             f"{meta.get('format_version')}): its arrays are not verified")
+    full = [items[f"{i:05d}"] if x.size > 0 else jax.numpy.zeros(x.shape, x.dtype) for i, x in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, full), meta
+
+
+def _stderr(msg: str) -> None:
+    print(f"warning: {msg}", file=sys.stderr, flush=True)
+
+
+def restore(directory, abstract_state: Any, step: int | None = None, fallback: bool = False,
+            warn: Callable[[str], None] = _stderr) -> tuple[Any, dict]:
+    """Restore (state, meta) through the abstract tree ``abstract_state``; shapes, dtypes and every
+    array's checksum are checked (``CheckpointError`` naming the step and the array).
+
+    ``fallback``: if the given (default: latest) step fails, try the earlier complete steps, newest
+    first, and return the first that verifies; each step passed over is reported through ``warn``.
+    ``meta["step"]`` is the step restored.
+    """
+    d = _abs(directory)
+    steps, step = _steps(d, step)
+    candidates = [s for s in reversed(steps) if s <= step] if fallback else [step]
+    first = None
+    for s in candidates:
+        try:
+            state, meta = _restore_step(d, abstract_state, s, warn)
+        except CheckpointError as e:
+            first = first or e
+            if fallback:
+                warn(f"{e}; trying an earlier step")
+            continue
+        if s != step:
+            warn(f"restored the earlier verified checkpoint step {s} instead of step {step} (--fallback)")
+        return state, meta
+    earlier = [s for s in steps if s < step]
+    if fallback:
+        raise CheckpointError(f"{first} (and no earlier step verified: {earlier or 'none saved'})")
+    if earlier:
+        raise CheckpointError(f"{first} (--fallback restores the latest earlier step that verifies, of {earlier})")
+    raise first

@@ -16,8 +16,10 @@ metrics per step)``, ``refresh_maps(state)``, ``policy(state.params)`` and ``env
 from __future__ import annotations
 
 import dataclasses
-import json
+import os
+import shutil
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -101,6 +103,7 @@ class Layout:
 
 
 def _chunk_row(m, update, env_steps, wall, n_envs, dt):
+    """The metrics row of a chunk (strict JSON: a non-finite loss is written as null with a note)."""
     m = jax.tree.map(np.asarray, m)
     ep = int(m["episodes"].sum())
     row = {
@@ -113,16 +116,105 @@ def _chunk_row(m, update, env_steps, wall, n_envs, dt):
         "safe_fraction": float(m["safe_fraction"].mean()),
         "steps_per_s": float(n_envs * len(m["loss"]) / dt) if dt > 0 else None,
     }
+    bad = int((~np.isfinite(m["loss"])).sum())
+    if bad:
+        row["loss_note"] = f"not finite: {bad} of {len(m['loss'])} update steps had a NaN or infinite loss"
     return row
+
+
+class RunExists(FileExistsError):
+    """A fresh training was asked into a run folder that already holds a run."""
+
+    def __init__(self, run_dir):
+        super().__init__(f"run folder {run_dir} already exists (resume=True continues it, overwrite=True "
+                         f"replaces it)")
+        self.run_dir = run_dir
+
+
+class AlreadyComplete(Exception):
+    """``resume`` of a run whose latest checkpoint is its last update: there is nothing to do."""
+
+    def __init__(self, run_dir, update: int):
+        super().__init__(f"run {run_dir} is already complete (update {update} of {update}): nothing to resume")
+        self.run_dir, self.update = run_dir, update
+
+
+class TrainingDiverged(RuntimeError):
+    """A chunk ended with a NaN or infinite loss; it was not checkpointed."""
+
+
+class RunFolderError(OSError):
+    """The run folder cannot be created or written."""
+
+
+def _load_run_config(run_dir: Path) -> tuple[str, dict, int, int | None]:
+    cfg_file = run_dir / "config.json"
+    if not cfg_file.exists():
+        raise checkpoint.CheckpointError(f"cannot resume {run_dir}: no config.json there")
+    saved = files.read_json(cfg_file, "run config")
+    try:
+        return saved["algo"], saved["config"], saved["seed"], saved.get("chunk")
+    except (KeyError, TypeError):
+        raise ValueError(f"run config {cfg_file} lacks one of the keys 'algo', 'config', 'seed'") from None
+
+
+def _take_run_folder(run_dir: Path, resume: bool, overwrite: bool) -> tuple[files.RunLock, bool]:
+    """Create ``run_dir`` if needed and lock it; refuse a non-empty folder for a fresh run unless
+    ``overwrite`` (then empty it first, under the lock). Returns (lock, created)."""
+    created = not run_dir.exists()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        lock = files.RunLock(run_dir).acquire()
+    except files.RunLocked:
+        raise
+    except OSError as e:
+        raise RunFolderError(f"cannot create or write the run folder {run_dir}: "
+                             f"{e.strerror or e.__class__.__name__}") from None
+    if not resume:
+        old = [p for p in run_dir.iterdir() if p.name != files.LOCK_NAME]
+        if old and not overwrite:
+            lock.release()
+            raise RunExists(run_dir)
+        if old and not (run_dir / "config.json").is_file():
+            lock.release()
+            raise RunFolderError(f"--overwrite: {run_dir} holds files but no config.json, so it is not a jaxnav "
+                                 f"run folder; refusing to remove it")
+        for p in old:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+    return lock, created
+
+
+def _set_aside(ckpt_dir: Path, run_dir: Path, steps: list[int]) -> None:
+    """Move checkpoint steps passed over by a fallback restore to ``<run>/checkpoints_corrupt/``."""
+    dest = run_dir / "checkpoints_corrupt"
+    for s in steps:
+        dest.mkdir(exist_ok=True)
+        target = dest / str(s)
+        n = 1
+        while target.exists():
+            target, n = dest / f"{s}.{n}", n + 1
+        os.replace(ckpt_dir / str(s), target)
+        print(f"moved the checkpoint step {s} that failed verification to {target}", file=sys.stderr, flush=True)
 
 
 def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, checkpoint_every: int = 4,
           resume: bool = False, progress: bool = True, stop_after: int | None = None, plots: bool = True,
-          devices="all"):
-    """Train into ``run_dir``; returns the final runner state.
+          devices="all", overwrite: bool = False, fallback: bool = False):
+    """Train into ``run_dir``; returns (final runner state, learner).
 
     ``devices``: ``"all"`` or a count; with more than one the robot batch is sharded over a mesh
     of them (``jaxnav/run/sharding.py``); only process 0 writes config, metrics and plots.
+
+    Run folders never mix: a fresh run into a folder that holds files raises ``RunExists`` unless
+    ``overwrite`` (the old run is removed first); the folder is locked (``files.RunLock``) for the
+    whole call, so a second process on it fails at once with ``files.RunLocked``. ``resume`` of a
+    finished run raises ``AlreadyComplete``; ``fallback`` lets it restore the latest earlier
+    checkpoint that verifies when the latest one is corrupt (the passed-over steps are moved to
+    ``checkpoints_corrupt/``). A chunk with a NaN or infinite loss raises ``TrainingDiverged`` and
+    is not checkpointed (the last checkpoint stays the last good one).
 
     ``stop_after`` (update steps) ends the run early as an interruption would (for tests).
     """
@@ -130,34 +222,47 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
     ckpt_dir = run_dir / "checkpoints"
     metrics_path = run_dir / "metrics.jsonl"
     if resume:
-        cfg_file = run_dir / "config.json"
-        if not cfg_file.exists():
-            raise checkpoint.CheckpointError(f"cannot resume {run_dir}: no config.json there")
-        saved = json.loads(cfg_file.read_text())
-        algo_name, config, seed = saved["algo"], saved["config"], saved["seed"]
-        chunk = saved.get("chunk", chunk)
+        algo_name, config, seed, saved_chunk = _load_run_config(run_dir)
+        chunk = saved_chunk or chunk
     algo = make_algo(algo_name, config)
     cfg = algo.config
-    layout = Layout(algo, devices)
     primary = sharding.is_primary()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if not resume and primary:
-        files.write_json(run_dir / "config.json", {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed,
-                                                    "chunk": chunk, "format_version": checkpoint.FORMAT_VERSION})
-    mngr = checkpoint.manager(ckpt_dir)
+    lock, created = _take_run_folder(run_dir, resume, overwrite) if primary else (None, False)
+    try:
+        return _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, chunk, checkpoint_every,
+                             resume, progress, stop_after, plots, devices, fallback, primary)
+    finally:
+        if lock is not None:
+            lock.release()
+            if created and run_dir.is_dir() and not any(run_dir.iterdir()):
+                run_dir.rmdir()  # refused before anything was written: leave no empty folder
+
+
+def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, chunk, checkpoint_every, resume,
+                  progress, stop_after, plots, devices, fallback, primary):
+    layout = Layout(algo, devices)
     meta_base = {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed, "n_devices": layout.n}
     run_fn, refresh_fn = layout.run, layout.refresh
     if resume:
-        rs, meta = checkpoint.restore(ckpt_dir, layout.abstract)
+        rs, meta = checkpoint.restore(ckpt_dir, layout.abstract, fallback=fallback)
         start = int(meta["update"])
+        if start >= cfg.num_updates:
+            raise AlreadyComplete(run_dir, start)
         wall0 = float(meta.get("wall_time", 0.0))
+        later = [s for s in checkpoint.complete_steps(ckpt_dir) if s > int(meta["step"])]
         if primary:
+            _set_aside(ckpt_dir, run_dir, later)
             files.truncate_metrics(metrics_path, start)
     else:
+        if primary:
+            files.write_json(run_dir / "config.json", {"algo": algo_name, "config": dataclasses.asdict(cfg),
+                                                        "seed": seed, "chunk": chunk,
+                                                        "format_version": checkpoint.FORMAT_VERSION})
         rs = layout.init(jax.random.PRNGKey(seed))
         start, wall0 = 0, 0.0
         if metrics_path.exists() and primary:
             metrics_path.unlink()
+    mngr = checkpoint.manager(ckpt_dir)
     end = cfg.num_updates if stop_after is None else min(cfg.num_updates, stop_after)
     plan = chunk_plan(cfg, start, end - start, chunk)
     bar = None
@@ -167,48 +272,60 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
                    desc=f"{algo_name} {cfg.env}")
     t_start = time.time()
     update = start
+    saved = start if resume else None  # the last checkpoint on disk
     n_chunks = 0
 
     def save():
+        nonlocal saved
         checkpoint.save(mngr, update, rs, dict(meta_base, update=update, env_steps=update * cfg.n_envs,
                                                wall_time=wall0 + time.time() - t_start))
+        saved = update
 
-    with _SigintFlag() as sigint:
-        try:
-            for length, refresh in plan:
-                t0 = time.time()
-                if refresh:
-                    rs_in = refresh_fn(rs)
-                else:
-                    rs_in = rs
-                new_rs, m = run_fn(rs_in, length)
-                jax.block_until_ready(new_rs)
-                rs, update = new_rs, update + length
-                n_chunks += 1
-                dt = time.time() - t0
-                row = _chunk_row(m, update, update * cfg.n_envs, wall0 + time.time() - t_start, cfg.n_envs, dt)
-                if primary:
-                    files.append_metrics(metrics_path, row)
+    try:
+        with _SigintFlag() as sigint:
+            try:
+                for length, refresh in plan:
+                    t0 = time.time()
+                    if refresh:
+                        rs_in = refresh_fn(rs)
+                    else:
+                        rs_in = rs
+                    new_rs, m = run_fn(rs_in, length)
+                    jax.block_until_ready(new_rs)
+                    dt = time.time() - t0
+                    row = _chunk_row(m, update + length, (update + length) * cfg.n_envs,
+                                     wall0 + time.time() - t_start, cfg.n_envs, dt)
+                    if primary:
+                        files.append_metrics(metrics_path, row)
+                    if "loss_note" in row:  # checked on the host, after the chunk: keep the last good state
+                        last = (f"the last good checkpoint is step {saved} in {ckpt_dir}" if saved is not None
+                                else "no checkpoint was saved before it")
+                        raise TrainingDiverged(
+                            f"training diverged: non-finite loss in updates {update + 1}-{update + length} "
+                            f"({row['loss_note'].split(': ', 1)[1]}); stopped without saving that chunk, {last} "
+                            f"(try a smaller learning rate)")
+                    rs, update = new_rs, update + length
+                    n_chunks += 1
+                    if bar is not None:
+                        bar.update(length)
+                        bar.set_postfix(sps=f"{row['steps_per_s'] or 0:,.0f}",
+                                        succ=f"{row['success_rate'] or 0:.2f}", explore=f"{row['explore']:.4f}")
+                    if sigint.set:
+                        break
+                    if n_chunks % checkpoint_every == 0 or update == end:
+                        save()
+            except KeyboardInterrupt:  # second Ctrl-C mid-chunk: keep the last finished chunk
+                sigint.set = True
+            if sigint.set:
                 if bar is not None:
-                    bar.update(length)
-                    bar.set_postfix(sps=f"{row['steps_per_s']:,.0f}", succ=f"{row['success_rate'] or 0:.2f}",
-                                    explore=f"{row['explore']:.4f}")
-                if sigint.set:
-                    break
-                if n_chunks % checkpoint_every == 0 or update == end:
-                    save()
-        except KeyboardInterrupt:  # second Ctrl-C mid-chunk: keep the last finished chunk
-            sigint.set = True
-        if sigint.set:
-            if bar is not None:
-                bar.close()
-            print(f"\ninterrupted: saving a checkpoint at update {update} in {ckpt_dir}", flush=True)
-            save()
-            mngr.close()
-            raise Interrupted(run_dir, update)
-    if bar is not None:
-        bar.close()
-    mngr.close()
+                    bar.close()
+                print(f"\ninterrupted: saving a checkpoint at update {update} in {ckpt_dir}", flush=True)
+                save()
+                raise Interrupted(run_dir, update)
+    finally:
+        if bar is not None:
+            bar.close()
+        mngr.close()
     if plots and primary:
         write_training_plots(run_dir)
     return rs, algo
@@ -226,7 +343,7 @@ def write_training_plots(run_dir) -> list[Path]:
     per50 = np.array([50.0 * r["successes"] / r["episodes"] for r in rows])
     ret = np.array([r["mean_return"] for r in rows])
     explore = np.array([r["explore"] for r in rows])
-    cfg = json.loads((run_dir / "config.json").read_text())["config"]
+    cfg = files.read_json(run_dir / "config.json", "run config")["config"]
     name = "temperature T" if cfg.get("exploration", "boltzmann") == "boltzmann" else "epsilon"
     out = [
         viewer.plot_curves_png(run_dir / "fig5_3_successes_per_50_episodes.png", episodes,
