@@ -2,9 +2,14 @@
 
 Runs the greedy policy (thesis Alg. 5.5, with the safe-state rule) on a seeded held-out set of
 maps drawn apart from the training maps, and on the thesis scenario (start (10, 10), goal
-(240, 240), round trip). Reports success/collision/timeout rates with 95% confidence intervals,
-path length, SPL against the exact grid shortest path, steps and energy; writes report.md,
-eval.json and a Fig. 5.2-style picture of paths on four maps into ``<run>/eval/``.
+(240, 240), round trip). ``--env NAME`` (repeatable: a profile, ``scene:PATH``, or ``all`` for
+every built-in map family) evaluates the checkpoint on maps of other families than it was
+trained on, one row per env. Reports success/collision/timeout rates (percent, 95% intervals),
+path length, SPL against the exact optimum L* (``jaxnav.optimal``; L8, the 8-connected grid
+optimum, beside it), steps and energy; writes report.md, eval.json and Fig. 5.2-style pictures
+(the optimal path in green, the greedy path in blue; ``--fig-runs M`` adds the shortest of M
+exploring runs, as the thesis selects) into ``<run>/eval/``. ``--json`` prints one JSON line on
+stdout (the progress lines go to stderr) for scripts.
 A missing, partial, corrupt (array checksums are verified) or incompatible checkpoint exits with
 status 2 and one line saying which and why; ``--fallback`` evaluates the latest earlier step that
 verifies instead. eval.json is strict JSON: a statistic without a value is null, with a note why.
@@ -17,7 +22,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
 import tyro
 
@@ -44,6 +49,55 @@ class Args:
     """output folder (default RUN/eval)"""
     fallback: bool = False
     """if the checkpoint fails verification (corrupt data), evaluate the latest earlier step that passes"""
+    env: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = ()
+    """env(s) to evaluate on (repeatable): a profile, scene:PATH, or 'all' (every built-in family); default: the run's own"""
+    json: bool = False
+    """print one JSON line (per-env summary) on stdout"""
+    fig_runs: int = 0
+    """Fig. 5.2: also run M exploring episodes per figure map and draw the shortest successful one"""
+    fig_temperature: Optional[float] = None
+    """temperature (or epsilon) of those runs (default: the run's floor, temperature_min / epsilon_min)"""
+
+
+NOT_FAMILIES = ("small", "robotino")  # ``--env all``: every built-in navigation family but these other scales
+
+
+def env_names(requested, own: str) -> list[str]:
+    """The evaluated env names in order (default: the run's own; 'all' expanded), each checked."""
+    from jaxnav import PROFILES
+
+    names = []
+    for e in (requested or (own,)):
+        for x in ([p for p in PROFILES if p not in NOT_FAMILIES] if e == "all" else [e]):
+            if x not in names:
+                names.append(x)
+    for e in names:
+        if not (e in PROFILES or e.startswith("scene:")):
+            raise ValueError(f"--env={e!r}: allowed values are {', '.join(map(repr, PROFILES))}, 'scene:PATH' or 'all'")
+    return names
+
+
+def learner_on(algo_name: str, config: dict, env_name: str, trained):
+    """The trained learner rebuilt on env ``env_name`` with the run's env options (reward, progress,
+    safe-state rule, backend) and that env's own step limit; refused with a clear error if its
+    observation layout differs from the one the policy was trained on."""
+    from jaxnav.env import obs_size
+    from jaxnav.run import build
+
+    if env_name == trained.config.env:
+        return trained
+    algo = build.make_learner(algo_name, dict(config, env=env_name))
+    a, b = obs_size(trained.env_params), obs_size(algo.env_params)
+    if a != b:
+        raise ValueError(f"--env={env_name!r}: its observation has {b} values (num_rays={algo.env_params.num_rays}); "
+                         f"the policy trained on {trained.config.env!r} takes {a}: allowed are envs with its ray layout")
+    return algo
+
+
+def pct(stat) -> str:
+    """``98.9% [98.0, 99.4]``: a rate and its 95% interval in percent, one decimal."""
+    lo, hi = stat["ci95"]
+    return f"{100 * stat['rate']:.1f}% [{_num(100 * lo, '.1f')}, {_num(100 * hi, '.1f')}]"
 
 
 def fail(msg: str) -> int:
@@ -98,6 +152,8 @@ def _main(argv=None) -> int:
         return fail("give a run folder (python eval.py runs/NAME) or --checkpoint DIR")
     if args.n_maps < 1 or args.batch < 1:
         return fail(f"--n-maps={args.n_maps}, --batch={args.batch}: allowed values are integers >= 1")
+    if args.fig_runs < 0:
+        return fail(f"--fig-runs={args.fig_runs}: allowed values are integers >= 0")
 
     import jax
 
@@ -134,71 +190,142 @@ def _main(argv=None) -> int:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         return fail(f"--out={out_dir}: cannot create the output folder ({e.strerror or e})")
-    env, params = algo.env, algo.env_params
-    policy = algo.policy(rs.params)
-    print(f"loaded {algo_name} checkpoint step {step} ({meta.get('env_steps', '?')} env steps) from {ckpt_dir}")
+    try:
+        names = env_names(args.env, algo.config.env)
+        learners = {e: learner_on(algo_name, config, e, algo) for e in names}
+    except (ValueError, TypeError, OSError) as e:
+        return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+    say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
+    say(f"loaded {algo_name} checkpoint step {step} ({meta.get('env_steps', '?')} env steps) from {ckpt_dir}")
 
     report = {"algo": algo_name, "checkpoint": str(ckpt_dir), "step": step, "env_steps": meta.get("env_steps"),
-              "env": algo.config.env, "heldout_seed": args.seed, "n_maps": args.n_maps, "device": str(jax.devices()[0])}
-    scenarios = [("heldout", params)]
-    if args.round_trip:
-        scenarios.append(("thesis_round_trip", params.replace(round_trip=True, max_steps=2 * params.max_steps)))
-    figure_maps = None
-    for name, p in scenarios:
-        t0 = time.time()
-        keys = evaluation.heldout_keys(args.seed, args.n_maps)
-        res, first = evaluation.evaluate_policy(env, p, policy, keys, args.batch, record=4)
-        if name == "heldout":
-            figure_maps = first
-        res["wall_time_s"] = time.time() - t0
-        report[name] = explain(res)
-        print(f"{name}: success {res['success']['rate']:.3f} {res['success']['ci95']}, collision "
-              f"{res['collision']['rate']:.3f}, timeout {res['timeout']['rate']:.3f}, SPL {_num(res['spl']['mean'])} "
-              f"({res['wall_time_s']:.1f} s)")
+              "env": algo.config.env, "heldout_seed": args.seed, "n_maps": args.n_maps, "device": str(jax.devices()[0]),
+              "envs": {}}
+    figures = []
+    for k, e in enumerate(names):
+        lrn = learners[e]
+        env, params = lrn.env, lrn.env_params
+        policy = lrn.policy(rs.params)
+        scenarios = [("heldout", params)]
+        if args.round_trip and k == 0:
+            scenarios.append(("thesis_round_trip", params.replace(round_trip=True, max_steps=2 * params.max_steps)))
+        rows = {}
+        for name, p in scenarios:
+            t0 = time.time()
+            keys = evaluation.heldout_keys(args.seed, args.n_maps)
+            res, first = evaluation.evaluate_policy(env, p, policy, keys, args.batch, record=4)
+            res["wall_time_s"] = time.time() - t0
+            res["max_steps"] = int(p.max_steps)
+            rows[name] = explain(res)
+            say(f"{e} {name}: success {pct(res['success'])}, collision {pct(res['collision'])}, "
+                f"timeout {pct(res['timeout'])}, SPL {_num(res['spl']['mean'])} ({res['wall_time_s']:.1f} s)")
+            if name == "heldout":
+                figures.append((e, lrn, params, first))
+        report["envs"][e] = rows
+        if k == 0:
+            report.update(rows)  # the first env's rows also stay at the top level, as before --env
     try:
         files.write_json(out_dir / "eval.json", report)
-        maps, traj, o4 = figure_maps
-        panels = []
-        for i in range(min(4, args.n_maps, len(o4["steps"]))):
-            m = jax.tree.map(lambda x: x[i], maps)
-            n = int(o4["steps"][i]) + 1
-            status = "success" if o4["success"][i] else ("collision" if o4["collision"][i] else "timeout")
-            panels.append({"m": m, "paths": [(traj[i, :n], "tab:blue", f"{algo_name} ({status})")],
-                           "title": f"held-out map {i}"})
-        viewer.render_grid_png(out_dir / "fig5_2_paths.png", panels, params.resolution,
-                               title=f"Fig. 5.2: greedy {algo_name} paths on {len(panels)} held-out maps")
-        write_report(out_dir / "report.md", report)
+        fig_files = [draw_fig5_2(out_dir, e, lrn, params, first, algo_name, rs.params, args, k == 0)
+                     for k, (e, lrn, params, first) in enumerate(figures)]
+        write_report(out_dir / "report.md", report, fig_files)
     except OSError as e:
         return fail(f"cannot write the evaluation into {out_dir}: {e.strerror or e}")
-    print(f"wrote {out_dir / 'report.md'}, {out_dir / 'eval.json'}, {out_dir / 'fig5_2_paths.png'}")
+    if args.json:
+        import json
+
+        def brief(r):
+            spl = r["spl"]["mean"]
+            return {"success": r["success"]["rate"], "collision": r["collision"]["rate"],
+                    "timeout": r["timeout"]["rate"], "spl": spl if _finite(spl) else None}
+
+        print(json.dumps({"algo": algo_name, "step": step, "n_maps": args.n_maps, "seed": args.seed,
+                          "envs": {e: brief(r["heldout"]) for e, r in report["envs"].items()}}, allow_nan=False))
+    else:
+        print(f"wrote {out_dir / 'report.md'}, {out_dir / 'eval.json'}, " + ", ".join(str(out_dir / f) for f in fig_files))
     return 0
 
 
-def write_report(path, r: dict) -> None:
-    def pct(x):
-        lo, hi = x["ci95"]
-        return f"{100 * x['rate']:.1f}% [{_num(100 * lo, '.1f')}, {_num(100 * hi, '.1f')}]"
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name.replace("scene:", "scene_"))
 
+
+def draw_fig5_2(out_dir, env_name, lrn, params, first, algo_name, net_params, args, own: bool) -> str:
+    """Fig. 5.2 as the thesis draws it: on each of the first 4 held-out maps the optimal path
+    (green) beside the learner's greedy path (blue) and, with ``--fig-runs M``, the shortest
+    successful one of M exploring runs (orange: the thesis's "several runs, keep the shortest")."""
+    import jax
+    import numpy as np
+
+    from jaxnav import evaluation, optimal, viewer
+
+    maps, traj, o4 = first
+    n_fig = min(4, args.n_maps, len(o4["steps"]))
+    best = [None] * n_fig
+    if args.fig_runs:
+        c = lrn.config
+        t = args.fig_temperature if args.fig_temperature is not None else (
+            c.temperature_min if c.exploration == "boltzmann" else c.epsilon_min)
+        pol = lrn.sampling_policy(net_params, t)
+        env = lrn.env
+        obs, st = jax.vmap(env.reset, in_axes=(0, None))(evaluation.heldout_keys(args.seed, n_fig), params)
+        run = jax.jit(lambda k: evaluation.rollout(env, params, pol, obs, st, k, params.max_steps, record=n_fig,
+                                                   stochastic=True))
+        for r in range(args.fig_runs):
+            out, tr = run(jax.random.fold_in(jax.random.PRNGKey(args.seed), 1000 + r))
+            out, tr = jax.tree.map(np.asarray, out), np.asarray(tr)
+            for i in range(n_fig):
+                if out["success"][i] and (best[i] is None or out["path_length"][i] < best[i][0]):
+                    best[i] = (float(out["path_length"][i]), tr[i, :int(out["steps"][i]) + 1])
+    panels = []
+    for i in range(n_fig):
+        m = jax.tree.map(lambda x: x[i], maps)
+        n = int(o4["steps"][i]) + 1
+        status = "success" if o4["success"][i] else ("collision" if o4["collision"][i] else "timeout")
+        opt = optimal.path(m, params)
+        paths = []
+        if len(opt):
+            l_opt = float(np.sum(np.linalg.norm(np.diff(opt, axis=0), axis=-1)))
+            paths.append((opt, "tab:green", f"optimal L* {l_opt:.1f} m"))
+        paths.append((traj[i, :n], "tab:blue", f"greedy ({status}, {float(o4['path_length'][i]):.1f} m)"))
+        if best[i] is not None:
+            paths.append((best[i][1], "tab:orange", f"shortest of {args.fig_runs} runs ({best[i][0]:.1f} m)"))
+        elif args.fig_runs:
+            paths.append((traj[i, :1], "tab:orange", f"none of {args.fig_runs} runs succeeded"))
+        panels.append({"m": m, "paths": paths, "title": f"{env_name}: held-out map {i}"})
+    name = "fig5_2_paths.png" if own else f"fig5_2_paths_{_slug(env_name)}.png"
+    viewer.render_grid_png(out_dir / name, panels, params.resolution,
+                           title=f"Fig. 5.2: {algo_name} on {env_name} (green: optimal, blue: greedy)")
+    return name
+
+
+def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
     def mean(x):
         if not _finite(x.get("mean")):
             return f"n/a ({x.get('mean_note', 'no value')})"
         return f"{x['mean']:.3f} [{_num(x['ci95'][0])}, {_num(x['ci95'][1])}]"
 
-    lines = [f"# Evaluation of {r['algo']} ({r['env']}), checkpoint step {r['step']}", "",
+    na = {"mean": float("nan"), "mean_note": "not measured"}
+    lines = [f"# Evaluation of {r['algo']} (trained on {r['env']}), checkpoint step {r['step']}", "",
              f"Checkpoint: `{r['checkpoint']}` ({r['env_steps']} env steps). Held-out seed {r['heldout_seed']}, "
-             f"{r['n_maps']} maps drawn apart from the training maps. Device: {r['device']}.", "",
-             "| scenario | success | collision | timeout | SPL | path length (m) | optimal (m) | steps | energy |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for name in ("heldout", "thesis_round_trip"):
-        if name in r:
-            s = r[name]
-            lines.append(f"| {name} | {pct(s['success'])} | {pct(s['collision'])} | {pct(s['timeout'])} | "
-                         f"{mean(s['spl'])} | {mean(s['path_length_successful'])} | {mean(s['optimal_length'])} | "
-                         f"{mean(s['steps_successful'])} | {mean(s['energy_successful'])} |")
+             f"{r['n_maps']} maps per env, drawn apart from the training maps. Device: {r['device']}.", "",
+             "| env | scenario | success | collision | timeout | SPL | SPL vs L8 | path length (m) | L* (m) | L8 (m) "
+             "| steps | energy |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for env_name, rows in r.get("envs", {r["env"]: r}).items():
+        for name in ("heldout", "thesis_round_trip"):
+            if name in rows:
+                s = rows[name]
+                lines.append(f"| {env_name} | {name} | {pct(s['success'])} | {pct(s['collision'])} | "
+                             f"{pct(s['timeout'])} | {mean(s['spl'])} | {mean(s.get('spl_l8', na))} | "
+                             f"{mean(s['path_length_successful'])} | {mean(s['optimal_length'])} | "
+                             f"{mean(s.get('l8_length', na))} | {mean(s['steps_successful'])} | "
+                             f"{mean(s['energy_successful'])} |")
     lines += ["", "Rates: 95% Wilson intervals; means: 95% normal intervals. Path length, steps and energy are over "
-              "successful episodes; SPL = success × L* / max(L, L*) with L* value iteration's optimal 8-connected "
-              "path on the grid grown by the robot radius (doubled for the round trip).", "",
-              "![paths](fig5_2_paths.png)", ""]
+              "successful episodes. SPL = success × L* / max(L, L*), L* the exact optimum of the disc robot at any "
+              "heading to the goal's success disc (`jaxnav.optimal`, lower-bound model; out and back for the round "
+              "trip); SPL vs L8 uses the 8-connected grid optimum between cell centres instead.", ""]
+    lines += [f"![paths]({f})" for f in fig_files] + [""]
     Path(path).write_text("\n".join(lines))
 
 

@@ -38,8 +38,9 @@ def optimal_lengths(maps, params, model: str = "lower") -> np.ndarray:
     return optimal.cached_lengths(maps, params, model)
 
 
-def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0):
-    """Run ``policy(obs [N,20], state [N]) -> actions [N]`` until each robot's first episode ends.
+def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0, stochastic: bool = False):
+    """Run ``policy(obs [N,20], state [N]) -> actions [N]`` until each robot's first episode ends
+    (``stochastic``: ``policy(obs, state, key)``, given a fresh key every step).
 
     Returns per-robot first-episode statistics and, for the first ``record`` robots, their
     positions [record, max_steps + 1, 2] (frozen after the episode ends).
@@ -48,7 +49,11 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
 
     def body(carry, k):
         obs, state, fin, out = carry
-        a = policy(obs, state)
+        if stochastic:
+            k, k_act = jax.random.split(k)
+            a = policy(obs, state, k_act)
+        else:
+            a = policy(obs, state)
         obs2, state2, r, term, trunc, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k, n), state, a, params)
         done = (term | trunc) & ~fin

@@ -57,6 +57,32 @@ def test_eval_py_reports(trained_run, tmp_path):
     assert (out / "fig5_2_paths.png").stat().st_size > 1000
 
 
+def test_eval_py_on_other_envs_json(trained_run, tmp_path):
+    """``--env`` (repeatable: a profile and a scene file) gives one row per env; ``--json`` one line."""
+    out = tmp_path / "ev"
+    p = run(["eval.py", str(trained_run), "--n-maps", "2", "--batch", "2", "--out", str(out), "--no-round-trip",
+             "--env", "small", "--env", "scene:scenes/tiny.txt", "--json"])
+    assert p.returncode == 0, p.stderr
+    line = json.loads(p.stdout.strip().splitlines()[-1])
+    assert list(line["envs"]) == ["small", "scene:scenes/tiny.txt"]
+    for r in line["envs"].values():
+        assert abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
+    report = json.loads((out / "eval.json").read_text())
+    assert report["envs"]["scene:scenes/tiny.txt"]["heldout"]["max_steps"] == 200  # the scene's own step limit
+    assert (out / "fig5_2_paths_scene_scenes_tiny_txt.png").stat().st_size > 1000
+    md = (out / "report.md").read_text()
+    assert "| scene:scenes/tiny.txt | heldout |" in md and "%" in md
+
+
+def test_eval_py_env_errors(trained_run, tmp_path):
+    p = run(["eval.py", str(trained_run), "--env", "nowhere", "--out", str(tmp_path / "a")])
+    assert p.returncode == 2 and "--env='nowhere': allowed values are 'thesis-250'" in p.stderr
+    bad = tmp_path / "bad.txt"  # a malformed scene: one line naming the file
+    bad.write_text("jaxnav-scene: 1\nresolution: 1.0\nmap:\n###\n#S#\n")
+    p = run(["eval.py", str(trained_run), "--env", f"scene:{bad}", "--out", str(tmp_path / "b")])
+    assert p.returncode == 2 and str(bad) in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
 def test_eval_py_missing_checkpoint(tmp_path):
     p = run(["eval.py", str(tmp_path / "nope")])
     assert p.returncode == 2 and "missing checkpoint" in p.stderr

@@ -138,6 +138,11 @@ class ParallelEnvs:
         """Greedy navigation policy ``(obs [N,20], env_state [N]) -> actions [N]`` (Alg. 5.5)."""
         return lambda obs, env_state: self.act(params, obs, env_state)
 
+    def sampling_policy(self, params, explore):
+        """Exploring policy ``(obs, env_state, key) -> actions`` at temperature / ε ``explore``
+        (eq. 5.15), with the safe-state rule: the thesis's "several runs" of Fig. 5.2."""
+        return lambda obs, env_state, key: self.act(params, obs, env_state, key, jnp.float32(explore))
+
     # -- the envs ---------------------------------------------------------------------------
     def reset_envs(self, key):
         keys = jax.random.split(key, self.config.n_envs)
