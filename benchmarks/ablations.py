@@ -3,8 +3,8 @@ the seeds vmapped in one jitted call, all evaluated greedily on the same held-ou
 
 Each variant changes one thing of the ``python train.py`` configuration (``train_py_defaults``,
 budget scaled by ``--n-envs``/``--num-updates``). Per variant, per seed: greedy success and SPL on
-``--maps`` held-out maps (``evaluation.heldout_keys``; SPL against value iteration's optimum via
-``evaluation.optimal_length``), and the area under the training learning curve (success rate of
+``--maps`` held-out maps (``evaluation.heldout_keys``; SPL against the exact optimum L*,
+``evaluation.optimal_lengths``), and the area under the training learning curve (success rate of
 the training episodes that ended in each of 20 equal windows of the run, averaged: 1 = every
 episode a success from the start). Across seeds: mean and a 95% t-interval (t_{0.975, n-1}).
 Wall time: the vmapped training call of all seeds, compile excluded (reported apart).

@@ -5,7 +5,7 @@ Trains each learner with its ``python train.py --algo NAME`` defaults (``jaxnav.
 map refreshes and Orbax checkpoints as ``train.py`` — then evaluates the greedy policy (with the
 safe-state rule) on the same seeded held-out maps (``evaluation.heldout_keys``, 1000 by
 default) with ``evaluation.evaluate_policy``, the function ``eval.py`` uses. One markdown table:
-success / collision / timeout with 95% Wilson intervals, SPL (against ``evaluation.optimal_length``),
+success / collision / timeout with 95% Wilson intervals, SPL (against the exact optimum L*, ``evaluation.optimal_lengths``),
 path length of the successful episodes, train wall time (compile and checkpoints included) and
 env steps.
 
@@ -108,7 +108,7 @@ def main(argv=None):
         if not args.no_save:
             notes = [f"Held-out: {args.n_maps} maps of `evaluation.heldout_keys({args.heldout_seed})`, one episode "
                      "each, greedy policy with the safe-state rule. Rates: 95% Wilson intervals; means: 95% normal "
-                     "intervals; path length over successful episodes; SPL against `evaluation.optimal_length`.",
+                     "intervals; path length over successful episodes; SPL against the exact optimum L* (`evaluation.optimal_lengths`, swept collisions in the env).",
                      "Train wall time: `trainer.train` from the start (compile, map refreshes and Orbax checkpoints "
                      "included), each learner with its `python train.py --algo NAME` defaults"
                      + (f" × {args.scale} budget" if args.scale != 1.0 else "") + ". `parameters`: table entries "

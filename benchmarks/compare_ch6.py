@@ -4,8 +4,8 @@ Rows: NNQL, tabular Q-learning, SARSA, linear SARSA (greedy policies of trained 
 the safe-state rule), value iteration's planner (the full-map oracle), the PSO planner + path
 follower (thesis §6.2) and the reactive IR ("thermal", §6.3) navigator. Scenarios: the static
 thesis-250 maps and the same maps with moving discs (thesis-250-dynamic). Every row of a scenario
-runs on the same ``evaluation.heldout_keys`` maps, in this one run. SPL is against value
-iteration's optimum (``evaluation.optimal_length``), computed once per scenario.
+runs on the same ``evaluation.heldout_keys`` maps, in this one run. SPL is against the
+exact optimum L* (``evaluation.optimal_lengths``), computed once per scenario.
 
 Columns: success / collision / timeout rates (95% Wilson intervals), path length and energy
 over successful episodes, SPL, decision time per step (one jitted batched policy call on
@@ -62,7 +62,8 @@ def load_learner(name: str, run_dir: Path | None, train_dir: Path):
             _, _, defaults = ALGOS[name]
             print(f"training {name} with its train.py defaults into {run_dir} ...", flush=True)
             t0 = time.time()
-            trainer.train(run_dir, name, dataclasses.asdict(defaults()), seed=0, progress=False, devices=1)
+            trainer.train(run_dir, name, dataclasses.asdict(defaults()), seed=0, progress=False, devices=1,
+                          overwrite=run_dir.exists())  # a folder left by a cut run holds no checkpoint
             print(f"  trained in {time.time() - t0:.0f} s", flush=True)
     step, meta = checkpoint.read_meta(run_dir / "checkpoints")
     algo = make_learner(meta["algo"], meta["config"])
@@ -113,7 +114,7 @@ def main(argv=None) -> int:
             k = keys[i:i + args.batch]
             obs, st = reset(k, params)
             batches.append((k, obs, st, np.asarray(lopt_fn(st.map))))
-        print(f"[{scen}] {args.maps} maps and their value-iteration optimum in {time.time() - t0:.1f} s", flush=True)
+        print(f"[{scen}] {args.maps} maps and their exact optimum L* in {time.time() - t0:.1f} s", flush=True)
         l_opt = np.concatenate([b[3] for b in batches])
         planner = vi_planner.VIPlanner(env, params)
 

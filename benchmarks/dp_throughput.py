@@ -4,7 +4,7 @@ For each batch size B in ``--batch-sizes``, one timed call is ``jax.jit(jax.vmap
 on B different thesis-250 maps (250 × 250 cells, drawn by ``jaxnav.make("thesis-250")`` resets;
 the planning grid of each map = obstacles grown by the robot radius, start and goal free), run
 until every map has converged (``tol = 0``: the exact float32 fixpoint) — the work
-``evaluation.optimal_length`` does for SPL. B = 1 calls the unbatched function. Reported per row:
+``evaluation.l8_length`` (L8) does. B = 1 calls the unbatched function. Reported per row:
 maps/s (best and median of ``--repeats`` timed calls), the first call (compile + run) and, timed
 apart on a fresh copy, ``lower`` and XLA ``compile``; sweeps per map (mean and max) and the
 fraction converged. For reference the same batches run through ``grid.fast_distance``
