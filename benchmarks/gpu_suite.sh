@@ -16,7 +16,7 @@ for s in "${steps[@]}"; do
              --variant default: --variant online:replay_capacity=0 ;;
     train64k) run 90 python3 -m benchmarks.train_throughput --n-envs 65536 --steps 100 --repeats 3 --no-env-only \
              --name train_throughput_hidden64 ;;
-    env) run 120 python3 -m benchmarks.env_throughput --raycast boxes --n-envs 16384 65536 131072 262144 ;;
+    env) run 150 python3 -m benchmarks.env_throughput --raycast boxes --collision both --n-envs 16384 65536 262144 ;;
     learn) run 120 python3 -m benchmarks.nnql_learning ;;
     dp) [ -f benchmarks/dp_throughput.py ] && run 90 python3 -m benchmarks.dp_throughput --batch-sizes 1 32 128 512 ;;
     ablate) run 180 python3 -m benchmarks.ablations --quick ;;
