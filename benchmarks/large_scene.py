@@ -116,7 +116,7 @@ def table(rows) -> str:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+    p = argparse.ArgumentParser(prog="python -m benchmarks.large_scene", description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=[500, 1000, 2000], help="scene sizes N (N x N cells)")
     p.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)

@@ -16,13 +16,30 @@ of sight), U_t (9 flags: 1 = the ray hit a wall)]``. The thesis's "16" does not 
 (``EnvParams.num_rays``, ``ray_fov_deg``; e.g. a 200-beam lidar for benchmarks) the readings and
 flags have ``num_rays`` entries each (``obs_size(params)`` = 2·num_rays + 2), while V_t stays the
 9-sector thesis bearing; the learners assume the 20-value layout of 9 rays.
+
+Actions are the integers 0..7 (``types.ACTION_NAMES``). ``step`` / ``step_env`` refuse anything
+else with a ``ValueError`` "action=...: allowed values are integers 0..7": a concrete action
+(called outside ``jit``) is checked on the host; a traced one with a non-integer dtype is refused
+when traced (shapes and dtypes are static, so this costs nothing at run time). The value of a
+traced integer action is only known on the device, so the plain jitted step does not check it
+(no extra work in the hot loop: 8 and -1 index the action tables as JAX indexing does). The
+checked mode does: ``checked(fn)`` (``jax.experimental.checkify``) runs ``fn`` with the range
+check of every ``env.step`` it calls switched on and returns ``(err, out)``; ``err.throw()``
+raises the first invalid action (a ``ValueError``). ``env.checked_step`` is ``checked(env.step)``::
+
+    err, out = jax.jit(env.checked_step)(key, state, action, params)
+    err.throw()  # ValueError: action=8: allowed values are integers 0..7 (`check` failed)
 """
 from __future__ import annotations
 
+import contextvars
+import functools
 from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.experimental import checkify
 
 from jaxnav import geometry, sensors, world
 from jaxnav.spaces import Box, Discrete
@@ -35,6 +52,54 @@ OBS_SIZE = 2 * NUM_RAYS + 2  # 20 (the thesis's 9 rays)
 def obs_size(params: EnvParams) -> int:
     """Observation length for ``params``' ray layout: 2·num_rays + 2 (20 for 9 rays)."""
     return 2 * params.num_rays + 2
+
+
+ALLOWED_ACTIONS = f"allowed values are integers 0..{NUM_ACTIONS - 1}"
+# True while ``checked`` traces its function: ``env.step`` then adds a checkify range check.
+_CHECK_ACTIONS = contextvars.ContextVar("jaxnav_check_actions", default=False)
+
+
+def check_action(action) -> None:
+    """Refuse an action that is not one integer in 0..7 (``ValueError`` naming it).
+
+    Concrete actions are checked on the host. For a traced action only its dtype and shape can be
+    checked at trace time; its value is checked inside ``checked(fn)`` (a checkify check) and not
+    at all in a plain jitted step (see the module docstring).
+    """
+    if isinstance(action, jax.core.Tracer):
+        if not jnp.issubdtype(action.dtype, jnp.integer) or action.shape != ():
+            raise ValueError(f"action={action.aval.str_short()}: {ALLOWED_ACTIONS} "
+                             "(one int scalar per env; vmap env.step over a batch)")
+        if _CHECK_ACTIONS.get():
+            checkify.check((action >= 0) & (action < NUM_ACTIONS), f"action={{a}}: {ALLOWED_ACTIONS}", a=action)
+        return
+    arr = np.asarray(action)
+    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer) or arr.shape != ():
+        shown = arr.item() if arr.size == 1 else arr.tolist() if arr.size <= 8 else f"array of shape {arr.shape}"
+        raise ValueError(f"action={shown!r} (dtype {arr.dtype}, shape {arr.shape}): {ALLOWED_ACTIONS} "
+                         "(one int scalar per env; vmap env.step over a batch)")
+    if not 0 <= int(arr) < NUM_ACTIONS:
+        raise ValueError(f"action={int(arr)}: {ALLOWED_ACTIONS}")
+
+
+def checked(fn: Callable) -> Callable:
+    """``fn`` with the action range check of every ``env.step`` / ``step_env`` it calls switched on,
+    functionalized by ``jax.experimental.checkify``: ``checked(fn)(*args) -> (err, out)``; jit,
+    vmap and scan it freely, then ``err.throw()`` (a ``ValueError`` naming the first invalid
+    action) or ``err.get()`` (its message, ``None`` if every action was valid).
+
+    The checks are added when ``fn`` is traced, so ``fn`` must call ``env.step`` itself (or through
+    functions traced inside it), not through a function jitted and traced earlier without checks.
+    """
+    @functools.wraps(fn)
+    def with_checks(*args, **kwargs):
+        token = _CHECK_ACTIONS.set(True)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            _CHECK_ACTIONS.reset(token)
+
+    return checkify.checkify(with_checks, errors=checkify.user_checks)
 
 
 def target_sector(pos: jax.Array, theta: jax.Array, target: jax.Array) -> jax.Array:
@@ -169,12 +234,19 @@ class NavEnv:
         return pos, theta, turn, moved, discs
 
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
-        """One step without auto-reset. Returns (obs, state, reward, terminated, truncated, info)."""
+        """One step without auto-reset. Returns (obs, state, reward, terminated, truncated, info).
+        ``action``: an int in 0..7, refused otherwise (``check_action``)."""
+        check_action(action)
+        return self._step_env(key, state, action, params)
+
+    def _step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         k_move, k_obs = jax.random.split(key)
         pos, theta, turn, moved, discs = self.move(k_move, state, action, params)
         d_ro = world.clearance(pos, state.map, discs, params)
         d_rt = jnp.linalg.norm(state.target - pos)
         prop = world.state_property(d_ro, d_rt, params)
+        if params.swept_collision:  # a collision on the way counts, not only at the end point
+            prop = jnp.where(world.swept_collision(state.pos, pos, state.map, params), FS, prop)
         if params.reward == "thesis":
             reward = world.reward_table(state.prop, prop, state.clearance, d_ro, params)
         else:
@@ -211,10 +283,13 @@ class NavEnv:
 
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
         """gymnax ``step`` with auto-reset on the same map; ``info["final_observation"]`` holds the
-        observation before the reset (and ``info`` the finished episode's statistics)."""
+        observation before the reset (and ``info`` the finished episode's statistics).
+        ``action``: an int in 0..7, refused otherwise (``check_action``; under jit see
+        ``checked_step``)."""
+        check_action(action)
         params = self.default_params if params is None else params
         k_step, k_reset = jax.random.split(key)
-        obs, state_st, reward, terminated, truncated, info = self.step_env(k_step, state, action, params)
+        obs, state_st, reward, terminated, truncated, info = self._step_env(k_step, state, action, params)
         done = terminated | truncated
         state_re = self._restart(state)
         if params.sensor_noise > 0.0 or params.sensor_dropout > 0.0 or params.ir_robotino:
@@ -229,6 +304,12 @@ class NavEnv:
         info["final_observation"] = obs
         obs = jax.lax.select(jnp.broadcast_to(done, obs.shape), obs_re, obs)
         return obs, state, reward, terminated, truncated, info
+
+    @functools.cached_property
+    def checked_step(self) -> Callable:
+        """``checked(self.step)``: ``(key, state, action, params) -> (err, step outputs)`` with the
+        action range check on; jit/vmap it, then ``err.throw()``."""
+        return checked(self.step)
 
     def _restart(self, state: EnvState) -> EnvState:
         """The episode-start state on the same map (what ``reset_episode`` built), cheaply."""

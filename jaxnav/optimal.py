@@ -33,7 +33,8 @@ available as ``L8``, value iteration's own metric.
 
 Sizes: every box gives 4 (upper) or 8 (lower) candidate corners; ``lengths`` prunes them per map,
 compacts the survivors to a node count shared by the batch (rounded up to a multiple of 16,
-so few shapes compile) and runs the graph in batches of ``batch`` maps.
+so few shapes compile) and runs the graph in batches of ``batch`` maps, always on the CPU: it is
+evaluation-time host work (cached), and XLA:GPU spends minutes compiling its reductions.
 """
 from __future__ import annotations
 
@@ -175,14 +176,17 @@ def lengths(maps, params, model: str = "lower", target=None, batch: int = 64) ->
     d_win = float(params.d_win)
     targets = maps.goal if target is None else target
     b = maps.grid.shape[0]
+    cpu = jax.devices("cpu")[0]
+    maps, targets = jax.device_put((maps, targets), cpu)
     out = []
-    for i in range(0, b, batch):
-        sl = jax.tree.map(lambda x: x[i:i + batch], maps)
-        t = targets[i:i + batch]
-        pts, keep = _prune(sl, rho, float(params.resolution), model)
-        need = int(np.max(np.sum(np.asarray(keep), axis=1)))
-        n_nodes = min(pts.shape[1], -(-need // 16) * 16)
-        out.append(np.asarray(_solve(sl, pts, keep, t, n_nodes, rho, d_win, model)))
+    with jax.default_device(cpu):  # host work: XLA:GPU takes minutes to compile the graph's reductions
+        for i in range(0, b, batch):
+            sl = jax.tree.map(lambda x: x[i:i + batch], maps)
+            t = targets[i:i + batch]
+            pts, keep = _prune(sl, rho, float(params.resolution), model)
+            need = int(np.max(np.sum(np.asarray(keep), axis=1)))
+            n_nodes = min(pts.shape[1], -(-need // 16) * 16)
+            out.append(np.asarray(_solve(sl, pts, keep, t, n_nodes, rho, d_win, model)))
     return np.concatenate(out) if out else np.zeros((0,), np.float32)
 
 
@@ -230,10 +234,13 @@ def path(m, params, model: str = "lower") -> np.ndarray:
     if model not in MODELS:
         raise ValueError(f"model={model!r}: allowed values are {', '.join(map(repr, MODELS))}")
     rho, d_win = float(params.robot_radius + params.d_col), float(params.d_win)
-    maps = jax.tree.map(lambda x: x[None], m)
-    pts, keep = _prune(maps, rho, float(params.resolution), model)
-    dist, pred, tail, end = jax.jit(_graph, static_argnames=("rho", "d_win", "model"))(
-        pts[0], keep[0], m, m.goal, rho=rho, d_win=d_win, model=model)
+    cpu = jax.devices("cpu")[0]
+    m = jax.device_put(m, cpu)
+    with jax.default_device(cpu):
+        maps = jax.tree.map(lambda x: x[None], m)
+        pts, keep = _prune(maps, rho, float(params.resolution), model)
+        dist, pred, tail, end = jax.jit(_graph, static_argnames=("rho", "d_win", "model"))(
+            pts[0], keep[0], m, m.goal, rho=rho, d_win=d_win, model=model)
     dist, pred, tail, end, pts = map(np.asarray, (dist, pred, tail, end, pts[0]))
     total = dist + tail
     last = int(np.argmin(total))

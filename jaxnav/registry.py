@@ -10,6 +10,7 @@ import dataclasses
 from typing import Callable
 
 from jaxnav.env import NavEnv
+from jaxnav.generators.families import Clutter, Rooms, Serpentine, Traps
 from jaxnav.generators.lattice import Lattice
 from jaxnav.generators.random_obstacles import RandomObstacles
 from jaxnav.checks import fail_unless
@@ -18,31 +19,31 @@ from jaxnav.types import BACKENDS, EnvParams
 THESIS = EnvParams()  # the thesis's own values (Table 5.2 scaled to the 250 m maps; types.EnvParams)
 
 
-def _thesis(**kw):
+def _thesis():
     return RandomObstacles(), THESIS, 0
 
 
-def _thesis_dynamic(**kw):
+def _thesis_dynamic():
     return RandomObstacles(), THESIS.replace(disc_speed=0.3, disc_radius=1.5), 8
 
 
-def _halls(**kw):
+def _halls():
     gen = Lattice(mode="halls", nx=4, ny=4, cell=30, wall=2, door=5, extra_door=0.2, n_objects=12)
     return gen, THESIS.replace(max_steps=1200), 0
 
 
-def _maze(**kw):
+def _maze():
     gen = Lattice(mode="maze", nx=8, ny=8, cell=8, wall=2)
     return gen, THESIS.replace(max_range=6.0, d_cozy=1.5, d_warn=0.75, max_steps=1000), 0
 
 
-def _small(**kw):
+def _small():
     gen = RandomObstacles(width=32, height=32, n_min=3, n_max=8, size_min=2, size_max=6, start=(3.0, 3.0),
                           goal=(29.0, 29.0), clear_radius=3.0, coarsen=1)
     return gen, THESIS.replace(max_range=4.0, d_cozy=1.5, d_win=1.5, max_steps=150), 0
 
 
-def _robotino(**kw):
+def _robotino():
     """Festo Robotino scale: 0.37 m body, IR range 0.04-0.30 m (non-linear response), 4 m × 4 m room."""
     gen = RandomObstacles(width=80, height=80, resolution=0.05, n_min=4, n_max=10, size_min=4, size_max=12,
                           start=(0.4, 0.4), goal=(3.6, 3.6), clear_radius=0.45, robot_radius=0.185, coarsen=2)
@@ -52,6 +53,53 @@ def _robotino(**kw):
     return gen, params, 0
 
 
+# Map families of issue 16 (docs/DESIGN.md "Map families"): 120 m training instances and 250 m
+# evaluation instances. max_steps >= 1.5 x 1.1 x the 99.9th percentile of L8 (8-connected shortest
+# path, grid.shortest_path_length, robot radius 0.5 m) over 1000 maps (seed 0), rounded up; the
+# x 1.1 allows for the heading-constrained robot. Measured by
+# ``python -m jaxnav.generators.families 1000``.
+def _rooms():
+    """Rooms of a 5-level BSP (32 rooms), 4-6 m doors. L8 (1000 maps): @ROOMS@."""
+    return Rooms(), THESIS.replace(max_steps=9999), 0
+
+
+def _rooms_250():
+    """Rooms of a 7-level BSP (128 rooms: the 120 m room sizes), 4-6 m doors. L8: @ROOMS250@."""
+    return Rooms(width=250, height=250, depth=7, check=False), THESIS.replace(max_steps=9999), 0
+
+
+def _traps():
+    """1-3 U/C traps across the start-goal line, 3-8 objects. L8 (1000 maps): @TRAPS@."""
+    return Traps(), THESIS.replace(max_steps=9999), 0
+
+
+def _traps_250():
+    """2-5 U/C traps across the start-goal line, 6-16 objects. L8 (1000 maps): @TRAPS250@."""
+    gen = Traps(width=250, height=250, n_min=2, n_max=5, n_objects_min=6, n_objects_max=16)
+    return gen, THESIS.replace(max_steps=9999), 0
+
+
+def _serpentine():
+    """6-10 parallel halls, openings alternating ends with p = 0.8. L8 (1000 maps): @SERP@."""
+    return Serpentine(), THESIS.replace(max_steps=9999), 0
+
+
+def _serpentine_250():
+    """12-20 parallel halls (the 120 m hall widths). L8 (1000 maps): @SERP250@."""
+    gen = Serpentine(width=250, height=250, n_min=12, n_max=20, check=False)
+    return gen, THESIS.replace(max_steps=9999), 0
+
+
+def _clutter():
+    """2-4 m objects on an 8 m lattice, every gap >= 4 m. L8 (1000 maps): @CLUT@."""
+    return Clutter(), THESIS.replace(max_steps=9999), 0
+
+
+def _clutter_250():
+    """As clutter, 250 m (30 x 30 lattice, up to 900 objects). L8 (1000 maps): @CLUT250@."""
+    return Clutter(width=250, height=250), THESIS.replace(max_steps=9999), 0
+
+
 PROFILES: dict[str, Callable] = {
     "thesis-250": _thesis,
     "thesis-250-dynamic": _thesis_dynamic,
@@ -59,6 +107,14 @@ PROFILES: dict[str, Callable] = {
     "maze": _maze,
     "small": _small,
     "robotino": _robotino,
+    "rooms": _rooms,
+    "rooms-250": _rooms_250,
+    "traps": _traps,
+    "traps-250": _traps_250,
+    "serpentine": _serpentine,
+    "serpentine-250": _serpentine_250,
+    "clutter": _clutter,
+    "clutter-250": _clutter_250,
 }
 
 
@@ -75,7 +131,9 @@ def make(name: str, backend: str = "raycast", raycast: str = "boxes", n_discs: i
     """Build the env of profile ``name``; returns ``(env, default params)``.
 
     Args:
-      name: one of ``PROFILES`` or ``"scene:PATH"``.
+      name: one of ``PROFILES`` or ``"scene:PATH"`` (a scene file, refused with a ``SceneError``
+        naming the file when malformed or when its start/goal do not suit the robot of the final
+        params: ``scene_file.check_scene``).
       backend: ``"raycast"`` (the exact 2-D world) or ``"mjx"`` (MuJoCo MJX physics,
         ``jaxnav.backends.mjx``; same interface, observation and rewards).
       raycast: ``"boxes"`` (analytic) or ``"grid"`` (DDA cell traversal); raycast backend only.
@@ -102,6 +160,10 @@ def make(name: str, backend: str = "raycast", raycast: str = "boxes", n_discs: i
         raise ValueError(f"unknown EnvParams field(s) {bad}: allowed fields are {sorted(fields)}")
     params = params.replace(**overrides)
     validate_params(params)
+    if name.startswith("scene:"):
+        from jaxnav.generators.scene_file import check_scene
+
+        check_scene(gen.scene, params)  # with the final params: overrides may change the robot
     n = discs if n_discs is None else n_discs
     if backend == "mjx":
         from jaxnav.backends.mjx import MjxNavEnv  # imports mujoco only when asked for

@@ -15,8 +15,12 @@ class Discrete:
         return jax.random.randint(key, (), 0, self.n)
 
     def contains(self, x) -> jax.Array:
+        """True where every entry of ``x`` is an integer in 0..n-1. Only integer dtypes count (a
+        float 3.0 or a bool is not an action: ``env.step`` refuses them the same way)."""
         x = jnp.asarray(x)
-        return jnp.all((x >= 0) & (x < self.n) & (x == jnp.round(x)))
+        if not jnp.issubdtype(x.dtype, jnp.integer):
+            return jnp.bool_(False)
+        return jnp.all((x >= 0) & (x < self.n))
 
 
 @dataclass(frozen=True)

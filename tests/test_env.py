@@ -18,6 +18,8 @@ from helpers import (SMALL_B, SMALL_SHAPE, assert_trees_close, check_env, jitted
                      reset_batch, rollout_one, small, small_batch, small_map, stack, step_batch,
                      tree_equal)
 from jaxnav import NavEnv
+from jaxnav import env as env_module
+from jaxnav.env import checked
 from jaxnav.types import CS, DS, FS, OBJECT, SS, WALL, Discs, EnvState
 
 N_STEPS = 60  # the one rollout length used for the small profile (one compile)
@@ -270,6 +272,82 @@ def test_sensor_and_motion_noise_stay_in_space():
     step_len = np.linalg.norm(np.diff(noisy["pos"], axis=1), axis=-1)
     ok = ~(noisy["terminated"] | noisy["truncated"])[:, 1:]
     assert np.abs(step_len[ok] - 1.0).max() > 1e-3
+
+
+# --------------------------------------------------------------------------------------------
+# Actions (issue 20): refused outside jit, checked mode under jit, nothing added to the plain step
+# --------------------------------------------------------------------------------------------
+BAD_ACTIONS = [8, 100, -1, -100, 1.5, 3.0, np.float32(2.0), jnp.float32(0.0), True, np.int64(8), jnp.int32(-1),
+               jnp.array([1, 2], jnp.int32)]
+ALLOWED = r"allowed values are integers 0\.\.7"
+
+
+def one_small_state():
+    _, states = small_batch(0)
+    return jax.tree.map(lambda x: x[0], states)
+
+
+def test_step_refuses_invalid_actions_outside_jit():
+    """Used to run silently (8 and 100 acted as 7, -1 as 7, -100 as 0) or raise a raw TypeError (float)."""
+    env, params, _, _ = small()
+    state = one_small_state()
+    for a in BAD_ACTIONS:
+        for fn in (env.step, env.step_env):
+            with pytest.raises(ValueError, match=rf"^action=.*: {ALLOWED}"):
+                fn(jax.random.key(0), state, a, params)
+    with pytest.raises(ValueError, match=r"action=8: allowed"):
+        env.step(jax.random.key(0), state, 8, params)
+    with pytest.raises(ValueError, match=rf"action=float32\[\]: {ALLOWED}"):  # a float dtype: refused when traced
+        jax.jit(env.step)(jax.random.key(0), state, jnp.float32(1.0), params)
+    space = env.action_space(params)
+    assert all(bool(space.contains(a)) for a in (0, 7, np.int64(3), jnp.int32(5), jnp.arange(8)))
+    assert not any(bool(space.contains(a)) for a in (8, -1, 1.5, 3.0, True, jnp.array([0, 8])))
+
+
+def test_checked_step_under_jit():
+    env, params, _, _ = small()
+    _, states = small_batch(0)
+    keys = jax.random.split(jax.random.key(1), SMALL_B)
+    f = jax.jit(jax.vmap(env.checked_step, in_axes=(0, 0, 0, None)))
+    good = jnp.array([0, 3, 5, 7], jnp.int32)
+    err, out = f(keys, states, good, params)
+    assert err.get() is None
+    err.throw()  # no-op
+    assert_trees_close(out, step_batch(env)(keys, states, good, params))
+    err, _ = f(keys, states, jnp.array([0, 8, 3, -1], jnp.int32), params)
+    assert "at mapped index 1: action=8: allowed values are integers 0..7" in err.get()
+    assert "at mapped index 3: action=-1" in err.get()
+    with pytest.raises(ValueError, match=rf"action=(8|-1): {ALLOWED}"):
+        err.throw()
+
+
+def test_checked_wraps_a_rollout():
+    """``checked(fn)`` switches the check on for every env.step traced inside ``fn`` (here a scan)."""
+    env, params, _, _ = small()
+
+    def run(state, actions):
+        def body(s, a):
+            _, s, *_ = env.step(jax.random.key(0), s, a, params)
+            return s, None
+        return jax.lax.scan(body, state, actions)[0].time
+
+    f = jax.jit(checked(run))
+    state = one_small_state()
+    err, _ = f(state, jnp.array([0, 1, 2], jnp.int32))
+    assert err.get() is None
+    err, _ = f(state, jnp.array([0, 9, 2], jnp.int32))
+    with pytest.raises(ValueError, match=rf"action=9: {ALLOWED}"):
+        err.throw()
+
+
+def test_plain_jitted_step_does_no_checking(monkeypatch):
+    """No extra work in the hot loop: the plain step's program is the one without any action check."""
+    env, params, _, _ = small()
+    args = (jax.random.key(0), one_small_state(), jnp.int32(3), params)
+    plain = str(jax.make_jaxpr(env.step)(*args))
+    monkeypatch.setattr(env_module, "check_action", lambda action: None)
+    assert str(jax.make_jaxpr(env.step)(*args)) == plain
+    assert "check" not in plain
 
 
 # --------------------------------------------------------------------------------------------

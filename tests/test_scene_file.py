@@ -10,17 +10,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+import jaxnav
+from jaxnav import grid as grid_math
 from jaxnav.generators.scene_file import (
     PARAM_KEYS,
     FixedScene,
     SceneData,
     SceneError,
+    check_scene,
     grid_to_boxes,
     load_scene,
+    reachable,
     scene_env_params,
     scene_map,
 )
-from jaxnav.types import FREE, OBJECT, WALL, EnvParams
+from jaxnav.types import BOX_MULTIPLE, FREE, OBJECT, WALL, EnvParams
 
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 SHIPPED = ["office", "corridor", "tiny"]
@@ -249,3 +253,154 @@ def test_connectivity_check_detects_a_narrow_gap():
     narrowed[2, 5] = WALL  # leaves a 1 m gap: too narrow for a 0.5 m radius disc
     blocked = SceneData(narrowed, scene.resolution, scene.start, scene.goal, scene.name, scene.path, scene.params)
     assert disc_connected(scene, ROBOT_RADIUS) and not disc_connected(blocked, ROBOT_RADIUS)
+
+
+# --------------------------------------------------------------------------------------------
+# Issue 20: all-free maps, degenerate scenes, BOM, the map not folded as a constant
+# --------------------------------------------------------------------------------------------
+FREE_MAP = "..........\n.S......G.\n..........\n"  # 10 x 3 cells, no occupied cell
+
+
+def ray_to_border(p, theta, size):
+    """Distance from ``p`` along heading ``theta`` to the border of [0, W] x [0, H] (hand geometry)."""
+    d = np.array([np.cos(theta), np.sin(theta)])
+    t = [((size[k] if d[k] > 0 else 0.0) - p[k]) / d[k] for k in range(2) if abs(d[k]) > 1e-12]
+    return min(t)
+
+
+def test_all_free_scene_runs(tmp_path):
+    """Used to fail in env.reset: 'zero-size array to reduction operation min' (no boxes)."""
+    path = write(tmp_path, HEADER + "map:\n" + FREE_MAP)
+    env, params = jaxnav.make(f"scene:{path}")
+    obs, state = jax.jit(env.reset)(jax.random.key(0), params)
+    assert env.generator.max_boxes == BOX_MULTIPLE  # padding boxes only
+    assert not np.asarray(state.map.box_valid).any()
+    # the readings are the distances to the border (the outside is wall), from the rim, / R
+    theta = float(state.theta)
+    want = [min(ray_to_border([1.5, 1.5], theta + np.deg2rad(40 * i), (10.0, 3.0)) - 0.5, params.max_range)
+            / params.max_range for i in range(9)]
+    np.testing.assert_allclose(np.asarray(obs[:9]), want, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(obs[11:]), 1.0)  # every ray ends on the border: a wall
+    out = jax.jit(env.step)(jax.random.key(1), state, 7, params)  # one step back
+    assert np.isfinite(np.asarray(out[0])).all() and np.isfinite(float(out[2]))
+
+
+def degenerate_cases():
+    wall = "....#....\n....#....\n.S..#..G.\n....#....\n....#....\n"  # a wall from border to border
+    gap1 = "....#....\n....#....\n.S.....G.\n....#....\n....#....\n"  # a 1 m gap in it
+    return [
+        ("unreachable", wall, {}, "goal (7.5, 2.5) is unreachable from start (1.5, 2.5)"),
+        ("gap too narrow", gap1, {}, "goal (7.5, 2.5) is unreachable from start (1.5, 2.5)"),
+        ("start == goal", "start: 2.5 2.5\ngoal: 2.5 2.5\nmap:\n.....\n.....\n.....\n.....\n.....\n", {},
+         "start (2.5, 2.5) is 0 m from goal (2.5, 2.5), within d_win=2"),
+        ("start within d_win", ".........\n.S..G....\n.........\n", {}, "start (1.5, 1.5) is 3 m from goal (4.5, 1.5), "
+         "within d_win=3"),
+        ("start touches a wall", "#........\n#S.....G.\n#........\n", {}, "start (1.5, 1.5) has no room for the robot"),
+        ("start touches the border", "start: 0.5 1.5\nmap:\n.........\n.......G.\n.........\n", {},
+         "start (0.5, 1.5) has no room for the robot: its centre is 0.5 m from"),
+        ("goal touches an object", ".........\n.S.....Go\n.........\n", {}, "goal (7.5, 1.5) has no room"),
+        ("robot wider than the corridor", FREE_MAP, {"robot_radius": 1.6}, "start (1.5, 1.5) has no room for the "
+         "robot: its centre is 1.5 m from the nearest obstacle or the map border, so the rim clearance -0.1 m is "
+         "<= d_col=0.05 (robot_radius=1.6)"),
+    ]
+
+
+@pytest.mark.parametrize("name, body, over, what", degenerate_cases(), ids=[c[0] for c in degenerate_cases()])
+def test_degenerate_scenes_refused(tmp_path, name, body, over, what):
+    """Used to load and run silently: SPL nan, success or collision at step 0 in every episode."""
+    text = HEADER + ("d_win: 3\n" if name == "start within d_win" else "") + ("" if "map:" in body else "map:\n") + body
+    path = write(tmp_path, text, "degenerate.txt")
+    load_scene(path)  # well-formed: refused only once the robot is known
+    with pytest.raises(SceneError) as err:
+        jaxnav.make(f"scene:{path}", **over)
+    assert isinstance(err.value, ValueError) and str(err.value).startswith(f"{path}: "), str(err.value)
+    assert what in str(err.value), str(err.value)
+    with pytest.raises(SceneError, match="degenerate.txt"):  # the same check through load_scene / FixedScene
+        load_scene(path, params=EnvParams(**over))
+    with pytest.raises(SceneError, match="degenerate.txt"):
+        FixedScene(path, params=EnvParams(**over))
+
+
+def test_scene_check_follows_the_robot(tmp_path):
+    """The check uses the final params: a 1 m gap passes a 0.4 m robot (make override or header)."""
+    gap1 = "....#....\n....#....\n.S.....G.\n....#....\n....#....\n"
+    path = write(tmp_path, HEADER + "map:\n" + gap1)
+    env, params = jaxnav.make(f"scene:{path}", robot_radius=0.4)
+    assert params.robot_radius == 0.4
+    jaxnav.make(f"scene:{write(tmp_path, HEADER + 'robot_radius: 0.4' + chr(10) + 'map:' + chr(10) + gap1, 'y.txt')}")
+    with pytest.raises(SceneError, match="unreachable"):
+        jaxnav.make(f"scene:{path}", robot_radius=0.4, d_col=0.11)  # 0.4 + 0.11 > 0.5: no longer fits
+
+
+def test_reachable_gap_widths():
+    """Hand cases on scenes/tiny.txt (a 2 m gap): a disc passes iff radius + d_col < 1 m."""
+    scene = load_scene(SCENES / "tiny.txt")
+    assert reachable(scene, 0.5, 0.05) and reachable(scene, 0.94, 0.05)
+    assert not reachable(scene, 0.95, 0.05) and not reachable(scene, 1.2)
+    # grid.connected grows obstacles by whole cells and closes this gap (why check_scene does not use it)
+    assert not bool(grid_math.connected(jnp.asarray(scene.grid), jnp.asarray(scene.start), jnp.asarray(scene.goal),
+                                        1.0, 0.5))
+    for name in SHIPPED + ["open"]:  # every shipped scene passes for its own params
+        check_scene(load_scene(SCENES / f"{name}.txt"), scene_env_params(load_scene(SCENES / f"{name}.txt")))
+
+
+@settings(derandomize=True, deadline=None, database=None, max_examples=40)
+@given(
+    grid=hnp.arrays(np.int8, st.tuples(st.integers(3, 7), st.integers(3, 7)), elements=st.sampled_from([FREE, FREE, OBJECT])),
+    res=st.sampled_from([0.5, 1.0]),
+    radius=st.sampled_from([0.2, 0.3, 0.45, 0.6]),
+    cells=st.tuples(st.integers(0, 48), st.integers(0, 48)),
+)
+def test_reachable_matches_fine_bfs(grid, res, radius, cells):
+    """``reachable`` against a BFS over a lattice 4x finer (``disc_connected``, independent code)."""
+    free = np.argwhere(grid == FREE)
+    if len(free) < 2:
+        return
+    a, b = free[cells[0] % len(free)], free[cells[1] % len(free)]
+    start, goal = (np.array([(c[1] + 0.5) * res, (c[0] + 0.5) * res], np.float32) for c in (a, b))
+    scene = SceneData(grid, res, start, goal, "h", "h.txt", {})
+    if (clearance(scene, np.stack([start, goal])) <= radius).any() or (a == b).all():
+        return
+    assert reachable(scene, radius) == disc_connected(scene, radius, step=res / 8)
+
+
+def test_utf8_bom_accepted(tmp_path):
+    """A BOM used to turn the first header line into an unknown key / a refused line."""
+    plain = load_scene(write(tmp_path, GOOD))
+    for text in (GOOD, "jaxnav-scene: 1\nresolution: 1.0\nmap:\n#####\n#S.G#\n#####\n"):
+        path = tmp_path / "bom.txt"
+        path.write_bytes(b"\xef\xbb\xbf" + text.encode())
+        scene = load_scene(path)
+        np.testing.assert_array_equal(scene.grid, plain.grid)
+        np.testing.assert_array_equal(scene.start, plain.start)
+
+
+def test_fixed_map_is_not_constant_folded():
+    """The scene's map must reach XLA as opaque data: with the map baked in as a constant, XLA
+    constant-folded the planning grid's reduce-window (2 min for a 2000 x 2000 scene)."""
+    gen = FixedScene(SCENES / "tiny.txt")
+    f = jax.jit(jax.vmap(lambda k: grid_math.planning_grid(gen(k), 1.0, 0.5)[0]))
+    hlo = f.lower(jax.random.split(jax.random.key(0), 2)).compile().as_text()
+    assert "reduce-window" in hlo, "the planning grid was folded into a constant"
+    np.testing.assert_array_equal(np.asarray(f(jax.random.split(jax.random.key(1), 2))[0]),
+                                  np.asarray(grid_math.planning_grid(scene_map(gen.scene), 1.0, 0.5)[0]))
+
+
+@pytest.mark.parametrize("sub", [2, 4])
+def test_lattice_clearance_matches_distance_transform(sub):
+    """The row-by-row disc dilation of ``_lattice_free`` against SciPy's exact Euclidean distance
+    transform of the same occupied lattice points (built here cell by cell)."""
+    from scipy import ndimage
+
+    from jaxnav.generators.scene_file import _lattice_free
+
+    for name in ("tiny", "office"):
+        scene = load_scene(SCENES / f"{name}.txt")
+        h, w = scene.grid.shape
+        occ = np.zeros((sub * h + 1, sub * w + 1), bool)
+        for i, j in np.argwhere(scene.grid != FREE):
+            occ[sub * i:sub * i + sub + 1, sub * j:sub * j + sub + 1] = True
+        occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+        dist = ndimage.distance_transform_edt(~occ) * scene.resolution / sub
+        for margin in (0.3, 0.5, 0.55, 1.0, 1.01, 2.37):
+            np.testing.assert_array_equal(_lattice_free(scene, margin, sub), dist > margin)

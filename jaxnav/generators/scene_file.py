@@ -21,7 +21,12 @@ row 0 (y grows upward), so cell (row i, col j) covers [j*res, (j+1)*res) x [i*re
 Inside the map block lines are literal (a line starting with '#' is a row of wall cells);
 trailing whitespace and trailing blank lines are ignored. The outside of the grid counts as
 wall. Loading is host-side NumPy; ``scene_map`` / ``FixedScene`` turn a scene into a
-``jaxnav.types.Map``. Full format description: scenes/README.md.
+``jaxnav.types.Map``. A UTF-8 byte-order mark at the start of the file is skipped.
+
+``check_scene(scene, params)`` refuses scenes an episode cannot be run on for a given robot
+(start or goal without clearance, start within ``d_win`` of the goal, goal unreachable);
+``jaxnav.make("scene:PATH")`` runs it with the final ``EnvParams``. Full format description:
+scenes/README.md.
 """
 from __future__ import annotations
 
@@ -34,8 +39,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import ndimage, sparse  # scipy: a dependency of jax itself
+from scipy.sparse import csgraph
 
-from jaxnav.types import FREE, OBJECT, WALL, EnvParams, Map, pad_boxes
+from jaxnav.types import BOX_MULTIPLE, FREE, OBJECT, WALL, EnvParams, Map, pad_boxes
 
 FORMAT_VERSION = 1
 CELL_CHARS = {".": FREE, "#": WALL, "o": OBJECT, "S": FREE, "G": FREE}
@@ -169,11 +176,12 @@ def _place(path, header, marks, key, char, grid, res, map_lineno) -> np.ndarray:
     return point
 
 
-def load_scene(path: str | os.PathLike, max_boxes: int | None = None) -> SceneData:
-    """Load a scene file; with ``max_boxes`` also check that its box decomposition fits."""
+def load_scene(path: str | os.PathLike, max_boxes: int | None = None, params: EnvParams | None = None) -> SceneData:
+    """Load a scene file; with ``max_boxes`` also check that its box decomposition fits, with
+    ``params`` also ``check_scene(scene, scene_env_params(scene, params))`` (the robot fits)."""
     path_s = str(path)
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8-sig")  # -sig: a leading BOM is skipped
     except (OSError, UnicodeDecodeError) as e:
         raise SceneError(path_s, None, f"cannot read scene file: {e}") from None
     lines = text.splitlines()
@@ -190,23 +198,172 @@ def load_scene(path: str | os.PathLike, max_boxes: int | None = None) -> SceneDa
     res = float(_number(path_s, res_line, "resolution", res_text))
     if res <= 0:
         raise SceneError(path_s, res_line, f"resolution must be > 0, got {res_text}")
-    params: dict[str, Any] = {}
+    overrides: dict[str, Any] = {}
     for key in PARAM_KEYS:
         if key in header:
             lineno, value = header[key]
-            params[key] = _number(path_s, lineno, key, value, integer=key == "max_steps")
-            if params[key] < 0 or (key == "max_steps" and params[key] == 0):
+            overrides[key] = _number(path_s, lineno, key, value, integer=key == "max_steps")
+            if overrides[key] < 0 or (key == "max_steps" and overrides[key] == 0):
                 raise SceneError(path_s, lineno, f"'{key}' must be {'> 0' if key == 'max_steps' else '>= 0'}")
     grid, marks = _parse_map(path_s, lines, map_idx + 1, map_lineno)
     start = _place(path_s, header, marks, "start", "S", grid, res, map_lineno)
     goal = _place(path_s, header, marks, "goal", "G", grid, res, map_lineno)
     name = header["name"][1] if "name" in header else Path(path).stem
-    scene = SceneData(grid=grid, resolution=res, start=start, goal=goal, name=name, path=path_s, params=params)
+    scene = SceneData(grid=grid, resolution=res, start=start, goal=goal, name=name, path=path_s, params=overrides)
     if max_boxes is not None:
         k = len(grid_to_boxes(grid, res)[1])
         if k > max_boxes:
             raise SceneError(path_s, map_lineno, f"map decomposes into {k} boxes, more than max_boxes={max_boxes}")
+    if params is not None:
+        check_scene(scene, scene_env_params(scene, params))
     return scene
+
+
+def _centre_distance(scene: SceneData, point: np.ndarray) -> float:
+    """Exact distance (m) from ``point`` to the nearest occupied cell or the map border (the
+    outside is wall). Only the cells nearer than the border can matter, so only those are looked at."""
+    res, (h, w) = scene.resolution, scene.grid.shape
+    x, y = float(point[0]), float(point[1])
+    best = min(x, y, w * res - x, h * res - y)
+    i0, i1 = max(0, int((y - best) // res)), min(h, int((y + best) // res) + 1)
+    j0, j1 = max(0, int((x - best) // res)), min(w, int((x + best) // res) + 1)
+    ii, jj = np.nonzero(scene.grid[i0:i1, j0:j1] != FREE)
+    if ii.size:
+        ii, jj = (ii + i0).astype(np.float64), (jj + j0).astype(np.float64)
+        dx = np.maximum(np.maximum(jj * res - x, x - (jj + 1) * res), 0.0)
+        dy = np.maximum(np.maximum(ii * res - y, y - (ii + 1) * res), 0.0)
+        best = min(best, float(np.sqrt((dx * dx + dy * dy).min())))
+    return best
+
+
+def _lattice_free(scene: SceneData, margin: float, sub: int) -> np.ndarray:
+    """Clearance test on the lattice of ``sub`` points per cell: bool [sub*H + 1, sub*W + 1], point
+    (b, a) at (a, b) * res / sub metres, True where the distance to every occupied cell and to the
+    border is > ``margin``.
+
+    The point of a closed cell square (or of the border) nearest to a lattice point is itself a
+    lattice point (clamping integer coordinates to multiples of ``sub``), so the clearance at a
+    lattice point is its distance to the nearest "occupied" lattice point (one lying in a closed
+    occupied cell or on the border). A point is blocked where one lies within rho = margin *
+    sub / res lattice steps: the occupied points dilated by a disc of radius rho, row by row (for
+    each row offset dy, a 1-D running max of half-width floor(sqrt(rho^2 - dy^2))).
+    """
+    occ = scene.grid != FREE
+    lat = np.zeros((sub * occ.shape[0] + 1, sub * occ.shape[1] + 1), bool)
+    lat[:-1, :-1] = np.repeat(np.repeat(occ, sub, axis=0), sub, axis=1)  # the cell above/right of each point
+    lat[sub::sub, :] |= lat[sub - 1::sub, :]  # points on a cell edge also belong to the cell below ...
+    lat[:, sub::sub] |= lat[:, sub - 1::sub]  # ... and to the cell on the left
+    lat[0, :] = lat[-1, :] = lat[:, 0] = lat[:, -1] = True  # the outside is wall
+    rho2 = (float(margin) * sub / scene.resolution) ** 2
+    reach = math.isqrt(int(rho2)) + 1
+    half: dict[int, int] = {}  # dy -> largest dx with dx^2 + dy^2 <= rho^2
+    for dy in range(reach + 1):
+        dx = [x for x in range(reach + 1) if x * x + dy * dy <= rho2]
+        if dx:
+            half[dy] = dx[-1]
+    rows = {wx: _dilate_rows(lat, wx) for wx in set(half.values())}
+    blocked = np.zeros_like(lat)
+    n = lat.shape[0]
+    for dy, wx in half.items():
+        r = rows[wx]
+        for sy in {dy, -dy}:  # blocked[b] |= row-dilated[b + sy]
+            if sy >= 0:
+                blocked[:n - sy] |= r[sy:]
+            else:
+                blocked[-sy:] |= r[:n + sy]
+    return ~blocked
+
+
+def _dilate_rows(x: np.ndarray, w: int) -> np.ndarray:
+    """out[b, a] = any(x[b, a - w : a + w + 1]) (bool [B, A]), by doubling shifts (log2(w) steps)."""
+    if w <= 0:
+        return x.copy()
+    out, r = np.pad(x, ((0, 0), (w, w))), 0  # padded: a shifted copy must not lose what left the edge
+    while r < w:
+        k = min(2 * r + 1, w - r)  # radius r -> r + k stays contiguous for k <= 2r + 1
+        grown = out.copy()
+        grown[:, k:] |= out[:, :-k]
+        grown[:, :-k] |= out[:, k:]
+        out, r = grown, r + k
+    return out[:, w:-w]
+
+
+def _lattice_corners(point: np.ndarray, step: float, shape: tuple[int, int]) -> list[tuple[int, int]]:
+    """The (up to 4) lattice points (b, a) at the corners of the lattice square holding ``point``."""
+    a, b = float(point[0]) / step, float(point[1]) / step
+    return [(bb, aa) for bb in {math.floor(b), math.ceil(b)} for aa in {math.floor(a), math.ceil(a)}
+            if 0 <= bb < shape[0] and 0 <= aa < shape[1]]
+
+
+def reachable(scene: SceneData, robot_radius: float, d_col: float = 0.0) -> bool:
+    """Whether a disc of ``robot_radius`` can go from the scene's start to its goal keeping its rim
+    clearance > ``d_col`` (the env's collision test is clearance <= d_col), i.e. its centre more
+    than ``robot_radius + d_col`` from every occupied cell and the border.
+
+    Paths are searched on the half-cell lattice (corners, edge middles and centres of the cells),
+    with the exact clearance of every point (``_lattice_free``): moves along an axis need both
+    end points free; diagonal moves also need the middle of the half-cell square free. Along
+    such a segment the distance to a cell square is smallest at an end point or (diagonal) at
+    the middle, so every path found is collision-free in the plane; and the narrowest place
+    between grid-aligned walls and corners lies on the lattice, so gaps the disc fits through
+    are found (``grid.connected`` / ``grid.planning_grid`` grow obstacles by whole cells and
+    close e.g. the 2 m gap of scenes/tiny.txt for a 0.5 m robot). Start and goal join the
+    lattice at the free corners of the half-cell square holding them.
+    """
+    q = _lattice_free(scene, float(robot_radius) + float(d_col), 4)  # quarter-cell lattice
+    free, mid = q[::2, ::2], q[1::2, 1::2]  # half-cell points [2H+1, 2W+1]; diagonal middles [2H, 2W]
+    labels, n = ndimage.label(free)  # components of the axis moves
+    # diagonal moves between two components: b,a -> b+1,a+1 ("/") and b,a+1 -> b+1,a ("\")
+    pairs = []
+    for p0, p1 in ((labels[:-1, :-1], labels[1:, 1:]), (labels[:-1, 1:], labels[1:, :-1])):
+        ok = mid & (p0 > 0) & (p1 > 0) & (p0 != p1)
+        pairs.append(np.stack([p0[ok], p1[ok]]))
+    pairs = np.concatenate(pairs, axis=1)
+    if pairs.size:
+        graph = sparse.coo_matrix((np.ones(pairs.shape[1], np.int8), (pairs[0], pairs[1])), shape=(n + 1, n + 1))
+        comp = csgraph.connected_components(graph, directed=False)[1]
+    else:
+        comp = np.arange(n + 1)
+    step = scene.resolution / 2
+    starts = {comp[labels[p]] for p in _lattice_corners(scene.start, step, free.shape) if free[p]}
+    goals = {comp[labels[p]] for p in _lattice_corners(scene.goal, step, free.shape) if free[p]}
+    return bool(starts & goals)
+
+
+def check_scene(scene: SceneData, params: EnvParams) -> None:
+    """Refuse a scene no episode can be run on for the robot of ``params`` (its final EnvParams:
+    ``scene_env_params`` plus any overrides), with a ``SceneError`` naming the file, the positions
+    and the reason:
+
+    - start or goal without the robot's clearance: the disc of ``robot_radius`` there is within
+      ``d_col`` of an occupied cell or the map border (the env's collision test, so every episode
+      would end in a collision at step 0);
+    - start within ``d_win`` of the goal, start == goal included (success at step 0);
+    - goal unreachable from the start for the robot: no path keeps its rim clearance > ``d_col``
+      (``reachable``).
+    """
+    r, d_col, d_win = float(params.robot_radius), float(params.d_col), float(params.d_win)
+    where = {"start": scene.start, "goal": scene.goal}
+    pos = {k: f"({float(p[0]):g}, {float(p[1]):g})" for k, p in where.items()}
+    for key, point in where.items():
+        d = _centre_distance(scene, point)
+        if d - r <= d_col:
+            raise SceneError(
+                scene.path, None,
+                f"{key} {pos[key]} has no room for the robot: its centre is {d:g} m from the nearest obstacle or "
+                f"the map border, so the rim clearance {d - r:g} m is <= d_col={d_col:g} (robot_radius={r:g}); "
+                f"every episode would collide at step 0")
+    dist = float(np.linalg.norm(scene.goal.astype(np.float64) - scene.start.astype(np.float64)))
+    if dist <= d_win:
+        raise SceneError(
+            scene.path, None,
+            f"start {pos['start']} is {dist:g} m from goal {pos['goal']}, within d_win={d_win:g}: "
+            f"every episode would succeed at step 0")
+    if not reachable(scene, r, d_col):
+        raise SceneError(
+            scene.path, None,
+            f"goal {pos['goal']} is unreachable from start {pos['start']}: no path keeps the robot "
+            f"(robot_radius={r:g}) more than d_col={d_col:g} m from every obstacle")
 
 
 def grid_to_boxes(grid: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
@@ -260,12 +417,30 @@ def scene_env_params(scene: SceneData, params: EnvParams | None = None) -> EnvPa
 
 
 class FixedScene:
-    """Jumanji-style generator that returns the same scene map for every key (jit/vmap safe)."""
+    """Jumanji-style generator that returns the same scene map for every key (jit/vmap safe).
 
-    def __init__(self, scene: str | os.PathLike | SceneData, max_boxes: int | None = None):
+    The map is held as host NumPy data and enters a traced computation through
+    ``lax.optimization_barrier``: XLA sees it as opaque data, not as a constant to fold, so the
+    compile time of a function that draws it does not grow with the map (before, a 2000 x 2000
+    scene spent minutes constant-folding the planning grid's ``reduce-window``; see
+    benchmarks/large_scene.py). A map without any occupied cell still gets ``BOX_MULTIPLE``
+    invalid padding boxes (the ray tests reduce over the box axis).
+
+    ``params``: with them, ``check_scene`` is run (see ``load_scene``).
+    """
+
+    def __init__(self, scene: str | os.PathLike | SceneData, max_boxes: int | None = None,
+                 params: EnvParams | None = None):
         self.scene = scene if isinstance(scene, SceneData) else load_scene(scene, max_boxes)
+        if params is not None:
+            check_scene(self.scene, scene_env_params(self.scene, params))
+        if max_boxes is not None and max_boxes < 1:
+            raise SceneError(self.scene.path, None, f"max_boxes={max_boxes}: must be >= 1 (the env needs one box, "
+                                                    "valid or padding)")
         m = scene_map(self.scene, max_boxes)
-        self._map = jax.tree.map(np.asarray, m if max_boxes is not None else pad_boxes(m))
+        if max_boxes is None:
+            m = pad_boxes(m) if m.boxes.shape[1] else scene_map(self.scene, BOX_MULTIPLE)
+        self._map = jax.tree.map(np.asarray, m)
         self.width, self.height = self.scene.width, self.scene.height  # grid cells
         self.resolution = self.scene.resolution
 
@@ -281,4 +456,4 @@ class FixedScene:
     def __call__(self, key: jax.Array) -> Map:
         """The scene's map; the key is ignored (under vmap the leaves broadcast to the batch)."""
         del key
-        return jax.tree.map(jnp.asarray, self._map)
+        return jax.lax.optimization_barrier(jax.tree.map(jnp.asarray, self._map))
