@@ -55,49 +55,58 @@ def _robotino():
 
 # Map families of issue 16 (docs/DESIGN.md "Map families"): 120 m training instances and 250 m
 # evaluation instances. max_steps >= 1.5 x 1.1 x the 99.9th percentile of L8 (8-connected shortest
-# path, grid.shortest_path_length, robot radius 0.5 m) over 1000 maps (seed 0), rounded up; the
-# x 1.1 allows for the heading-constrained robot. Measured by
-# ``python -m jaxnav.generators.families 1000``.
+# path, grid.shortest_path_length, robot radius 0.5 m) over 1000 maps (keys split from key 0),
+# rounded up to a multiple of 50; the x 1.1 allows for the heading-constrained robot. Measured by
+# ``python -m jaxnav.generators.families 1000`` (the same maps on CPU and GPU). The 250 m rooms and
+# serpentine skip the flood fill (connected by construction; L8 was finite on all 1000 maps).
 def _rooms():
-    """Rooms of a 5-level BSP (32 rooms), 4-6 m doors. L8 (1000 maps): @ROOMS@."""
-    return Rooms(), THESIS.replace(max_steps=9999), 0
+    """Rooms of a 5-level BSP (32 rooms), 4-6 m doors. L8: mean 153.8 m, p99.9 365.4 m, max 401.2 m;
+    1.65 x p99.9 = 603."""
+    return Rooms(), THESIS.replace(max_steps=650), 0
 
 
 def _rooms_250():
-    """Rooms of a 7-level BSP (128 rooms: the 120 m room sizes), 4-6 m doors. L8: @ROOMS250@."""
-    return Rooms(width=250, height=250, depth=7, check=False), THESIS.replace(max_steps=9999), 0
+    """Rooms of a 7-level BSP (128 rooms: the 120 m room sizes), 4-6 m doors. L8: mean 383.0 m,
+    p99.9 860.1 m, max 894.9 m; 1.65 x p99.9 = 1419."""
+    return Rooms(width=250, height=250, depth=7, check=False), THESIS.replace(max_steps=1450), 0
 
 
 def _traps():
-    """1-3 U/C traps across the start-goal line, 3-8 objects. L8 (1000 maps): @TRAPS@."""
-    return Traps(), THESIS.replace(max_steps=9999), 0
+    """1-3 U/C traps across the start-goal line, 3-8 objects. L8: mean 88.7 m, p99.9 102.6 m,
+    max 102.7 m; 1.65 x p99.9 = 169."""
+    return Traps(), THESIS.replace(max_steps=200), 0
 
 
 def _traps_250():
-    """2-5 U/C traps across the start-goal line, 6-16 objects. L8 (1000 maps): @TRAPS250@."""
+    """2-5 U/C traps across the start-goal line, 6-16 objects. L8: mean 177.1 m, p99.9 202.5 m,
+    max 204.5 m; 1.65 x p99.9 = 334."""
     gen = Traps(width=250, height=250, n_min=2, n_max=5, n_objects_min=6, n_objects_max=16)
-    return gen, THESIS.replace(max_steps=9999), 0
+    return gen, THESIS.replace(max_steps=350), 0
 
 
 def _serpentine():
-    """6-10 parallel halls, openings alternating ends with p = 0.8. L8 (1000 maps): @SERP@."""
-    return Serpentine(), THESIS.replace(max_steps=9999), 0
+    """6-10 parallel halls, openings alternating ends with p = 0.8. L8: mean 818.3 m,
+    p99.9 1177.8 m, max 1181.4 m; 1.65 x p99.9 = 1943."""
+    return Serpentine(), THESIS.replace(max_steps=1950), 0
 
 
 def _serpentine_250():
-    """12-20 parallel halls (the 120 m hall widths). L8 (1000 maps): @SERP250@."""
+    """12-20 parallel halls (the 120 m hall widths). L8: mean 3341.2 m, p99.9 4715.4 m,
+    max 4932.3 m; 1.65 x p99.9 = 7780."""
     gen = Serpentine(width=250, height=250, n_min=12, n_max=20, check=False)
-    return gen, THESIS.replace(max_steps=9999), 0
+    return gen, THESIS.replace(max_steps=7800), 0
 
 
 def _clutter():
-    """2-4 m objects on an 8 m lattice, every gap >= 4 m. L8 (1000 maps): @CLUT@."""
-    return Clutter(), THESIS.replace(max_steps=9999), 0
+    """2-4 m objects on an 8 m lattice, every gap >= 4 m. L8: mean 91.2 m, p99.9 109.1 m,
+    max 109.2 m; 1.65 x p99.9 = 180."""
+    return Clutter(), THESIS.replace(max_steps=200), 0
 
 
 def _clutter_250():
-    """As clutter, 250 m (30 x 30 lattice, up to 900 objects). L8 (1000 maps): @CLUT250@."""
-    return Clutter(width=250, height=250), THESIS.replace(max_steps=9999), 0
+    """As clutter, 250 m (30 x 30 lattice, up to 900 objects). L8: mean 189.7 m, p99.9 225.1 m,
+    max 225.2 m; 1.65 x p99.9 = 372."""
+    return Clutter(width=250, height=250), THESIS.replace(max_steps=400), 0
 
 
 PROFILES: dict[str, Callable] = {

@@ -32,8 +32,14 @@ still checked with ``grid.connected`` (the robot's disc) and fall back within a 
 candidates: ``Traps`` keeps the first connected one of ``tries`` candidates, the others their one
 candidate; else each falls back to the empty map. ``check=False`` skips the flood fill where
 the construction already guarantees connectivity and the map is large (the 250 m ``rooms`` and
-``serpentine`` profiles; ``Rooms`` still falls back if a split wall got no door). ``generate(key)`` returns the map and the fallback level
-(0 = none) so the fallback rate can be measured (docs/DESIGN.md "Map families").
+``serpentine`` profiles; ``Rooms`` still falls back if a split wall got no door).
+``generate(key)`` returns the map and the fallback level (0 = none) so the fallback rate can be
+measured: ``python -m jaxnav.generators.families 1000`` prints it with the L8 statistics behind
+the profiles' ``max_steps`` (docs/DESIGN.md "Map families").
+
+Backend-exact: every quantity near a rounding threshold is integer arithmetic (or a NumPy-made
+table of directions), so a key gives bit-identical maps on CPU and GPU (digests of 1000 maps per
+profile compared).
 """
 from __future__ import annotations
 
@@ -59,7 +65,8 @@ def rasterize(cells: jax.Array, labels: jax.Array, valid: jax.Array, height: int
     my = ((ys[None, :] >= cells[:, 1:2]) & (ys[None, :] < cells[:, 3:4])).astype(jnp.float32)  # [K, H]
     grid = jnp.zeros((height, width), jnp.int8)
     for lab in sorted(present):
-        sel = (valid & (labels == lab)).astype(jnp.float32)[:, None] if len(present) > 1 else valid.astype(jnp.float32)[:, None]
+        sel = (valid & (labels == lab)) if len(present) > 1 else valid
+        sel = sel.astype(jnp.float32)[:, None]
         grid = jnp.where((my * sel).T @ mx > 0.5, jnp.int8(lab), grid)
     return grid
 
@@ -156,7 +163,8 @@ class Rooms:
 
     def __post_init__(self):
         if self.door_min < 4:
-            raise ValueError(f"Rooms.door_min={self.door_min}: doors must be >= 4 cells (the robot cannot turn in place)")
+            raise ValueError(f"Rooms.door_min={self.door_min}: doors must be >= 4 cells "
+                             "(the robot cannot turn in place)")
         if self.min_room < max(self.door_max, 2 * self.room_margin + 1):
             raise ValueError(f"Rooms.min_room={self.min_room} must be >= door_max and >= 2 * room_margin + 1")
 
@@ -233,7 +241,9 @@ class Rooms:
             p2 = jnp.argmax(jnp.where(c2, jax.random.uniform(k4, (lmax,)), -1.0))
             open2 = jnp.any(c2) & jax.random.bernoulli(k5, self.p_extra)
             p2, w2 = jnp.where(open2, p2, p1), jnp.where(open2, w2, w1)
-            (lo_p, lo_w), (hi_p, hi_w) = jax.lax.cond(p1 <= p2, lambda: ((p1, w1), (p2, w2)), lambda: ((p2, w2), (p1, w1)))
+            first = p1 <= p2
+            lo_p, lo_w = jnp.where(first, p1, p2), jnp.where(first, w1, w2)
+            hi_p, hi_w = jnp.where(first, p2, p1), jnp.where(first, w2, w1)
             along = jnp.array([[a0, lo_p], [lo_p + lo_w, hi_p], [hi_p + hi_w, a1]])
             has_door = ok & jnp.any(c1)  # False only for a dead wall (or a bug: the certificate catches it)
             along = jnp.where(has_door, along, jnp.array([[a0, a1], [a1, a1], [a1, a1]]))
@@ -311,7 +321,7 @@ class Traps:
     n_objects_max: int = 8
     object_min: int = 2
     object_max: int = 6
-    object_clear: int = 3  # objects at least this far (cells) from the start-goal segment (so from start and goal) and the traps' hulls
+    object_clear: int = 3  # cells from objects to the start-goal segment (square margin) and to the traps' hulls
     ring: tuple[float, float] = (0.28, 0.38)
     jitter: float = 0.06
     margin: float = 6.0
@@ -583,10 +593,9 @@ class Clutter:
         k = nx * ny
         w = jax.random.randint(k_w, (k,), self.size_min, self.size_max + 1)
         h = jax.random.randint(k_h, (k,), self.size_min, self.size_max + 1)
-        glo, ghi = g // 2, g - g // 2  # each object keeps glo cells to its lattice cell's low side, ghi to the high side
+        glo = g // 2  # each object keeps g // 2 cells to its lattice cell's low side, g - g // 2 to the high side
         x0 = cx + glo + jax.random.randint(k_x, (k,), 0, p - g - w + 1)
         y0 = cy + glo + jax.random.randint(k_y, (k,), 0, p - g - h + 1)
-        del ghi
         obj = jnp.stack([x0, y0, x0 + w, y0 + h], -1)
         keep = jax.random.uniform(k_keep, (), minval=self.keep_min, maxval=self.keep_max)
         objf = obj.astype(jnp.float32)
@@ -647,7 +656,8 @@ def measure(gen, n: int = 1000, seed: int = 0, chunk: int = 200, with_l8: bool =
     if not with_l8:
         return dict(n=n, fallback=float(np.mean(levels > 0)), gen_s=gen_s, sha=digest.hexdigest()[:16])
     lens, eucl = np.concatenate(lens), np.concatenate(eucl)
-    return dict(sha=digest.hexdigest()[:16], n=n, fallback=float(np.mean(levels > 0)), unreachable=int(np.sum(~np.isfinite(lens))),
+    return dict(sha=digest.hexdigest()[:16], n=n, fallback=float(np.mean(levels > 0)),
+                unreachable=int(np.sum(~np.isfinite(lens))),
                 l8_mean=float(np.mean(lens)), l8_p999=float(np.percentile(lens, 99.9)), l8_max=float(np.max(lens)),
                 euclid_mean=float(np.mean(eucl)), ratio_min=float(np.min(lens / eucl)),
                 ratio_mean=float(np.mean(lens / eucl)), gen_s=gen_s)
