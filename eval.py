@@ -218,7 +218,8 @@ def _main(argv=None) -> int:
             res["max_steps"] = int(p.max_steps)
             rows[name] = explain(res)
             say(f"{e} {name}: success {pct(res['success'])}, collision {pct(res['collision'])}, "
-                f"timeout {pct(res['timeout'])}, SPL {_num(res['spl']['mean'])} ({res['wall_time_s']:.1f} s)")
+                f"timeout {pct(res['timeout'])}, SPL {_num(res['spl']['mean'])}, paths shorter than L* "
+                f"{res['shorter_than_optimum']} ({res['wall_time_s']:.1f} s)")
             if name == "heldout":
                 figures.append((e, lrn, params, first))
         report["envs"][e] = rows
@@ -237,7 +238,8 @@ def _main(argv=None) -> int:
         def brief(r):
             spl = r["spl"]["mean"]
             return {"success": r["success"]["rate"], "collision": r["collision"]["rate"],
-                    "timeout": r["timeout"]["rate"], "spl": spl if _finite(spl) else None}
+                    "timeout": r["timeout"]["rate"], "spl": spl if _finite(spl) else None,
+                    "shorter_than_optimum": r["shorter_than_optimum"]}
 
         print(json.dumps({"algo": algo_name, "step": step, "n_maps": args.n_maps, "seed": args.seed,
                           "envs": {e: brief(r["heldout"]) for e, r in report["envs"].items()}}, allow_nan=False))

@@ -112,6 +112,9 @@ def summarize(out: dict, l_opt, l8=None) -> dict:
     spl = np.where(succ & ok, np.where(ok, l_opt, 0) / np.maximum(np.where(ok, l_opt, 1), length), 0.0)
     m, lo, hi = mean_ci(spl[ok])
     res["spl"] = {"mean": m, "ci95": [lo, hi], "maps_with_optimum": int(ok.sum())}
+    # A successful path shorter than the optimum would mean a wrong yardstick (or a collision the
+    # env missed): counted, so every evaluation checks it (0 expected; 1 mm slack for float32).
+    res["shorter_than_optimum"] = int(np.sum(succ & ok & (length < np.where(ok, l_opt, 0.0) - 1e-3)))
     for k, arr in (("path_length", length), ("steps", out["steps"]), ("energy", out["energy"])):
         m, lo, hi = mean_ci(np.asarray(arr, np.float64)[succ]) if succ.any() else (float("nan"),) * 3
         res[k + "_successful"] = {"mean": m, "ci95": [lo, hi]}

@@ -49,6 +49,7 @@ import numpy as np
 from jaxnav import geometry
 
 MODELS = ("lower", "upper")
+_WORK = 1 << 27  # segment-box tests per jitted call (bounds the memory of one call to ~1-2 GB)
 EPS = 1e-4  # m: obstacles shrink by this for the interior tests, so paths may graze corners and edges
 _INF = float("inf")
 
@@ -186,7 +187,15 @@ def lengths(maps, params, model: str = "lower", target=None, batch: int = 64) ->
             pts, keep = _prune(sl, rho, float(params.resolution), model)
             need = int(np.max(np.sum(np.asarray(keep), axis=1)))
             n_nodes = min(pts.shape[1], -(-need // 16) * 16)
-            out.append(np.asarray(_solve(sl, pts, keep, t, n_nodes, rho, d_win, model)))
+            # The segment tests hold [maps, N, N, K] values: cap them near _WORK values per call
+            # (clutter maps have ~150 boxes and ~1000 corners: 64 of them at once needed 30 GB).
+            k = int(sl.boxes.shape[-1])
+            sub = max(1, min(pts.shape[0], _WORK // max(n_nodes * n_nodes * k, 1)))
+            sub = 1 << (sub.bit_length() - 1)  # a power of two: few shapes compile
+            for j in range(0, pts.shape[0], sub):
+                cut = lambda x: x[j:j + sub]
+                out.append(np.asarray(_solve(jax.tree.map(cut, sl), cut(pts), cut(keep), cut(t), n_nodes, rho, d_win,
+                                             model)))
     return np.concatenate(out) if out else np.zeros((0,), np.float32)
 
 

@@ -67,6 +67,7 @@ def test_eval_py_on_other_envs_json(trained_run, tmp_path):
     assert list(line["envs"]) == ["small", "scene:scenes/tiny.txt"]
     for r in line["envs"].values():
         assert abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
+        assert r["shorter_than_optimum"] == 0
     report = json.loads((out / "eval.json").read_text())
     assert report["envs"]["scene:scenes/tiny.txt"]["heldout"]["max_steps"] == 200  # the scene's own step limit
     assert (out / "fig5_2_paths_scene_scenes_tiny_txt.png").stat().st_size > 1000
