@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in ("__init__", "common"))
 
 SMOKE = {
+    "generalization": ["--quick", "--methods", "belief_planner", "thermal"],
     "optimal_check": ["--quick"],
     "large_scene": ["--quick", "--modes", "opaque", "--no-save"],
     "ablations": ["--env", "small", "--only", "baseline", "--seeds", "2", "--n-envs", "8", "--num-updates", "10",

@@ -1,0 +1,108 @@
+"""Generalization to map families a policy was not trained on (issue 12): every method on the
+same held-out maps of every family — success, collisions, timeouts, SPL against the exact
+optimum L* and path length over L* — for a trained checkpoint (``--run``, e.g. the default
+``python train.py``), the belief planner (a map built from its own rays), the IR wall follower
+and the value-iteration oracle (which sees the whole map).
+
+``python -m benchmarks.generalization --run runs/<name> --maps 100``
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from benchmarks import common
+
+FAMILIES = ("thesis-250", "halls", "maze", "rooms", "traps", "serpentine", "clutter")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m benchmarks.generalization", description=__doc__.split("\n\n")[0])
+    p.add_argument("--run", type=Path, default=None, help="a train.py run folder whose latest checkpoint is evaluated")
+    p.add_argument("--families", nargs="+", default=list(FAMILIES))
+    p.add_argument("--methods", nargs="+", default=["learner", "belief_planner", "thermal", "value_iteration"])
+    p.add_argument("--maps", type=int, default=100, help="held-out maps per family")
+    p.add_argument("--seed", type=int, default=0)
+    common.add_output_args(p, "generalization", "smoke test: small profile, 2 maps, no files unless --save")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    if args.quick:
+        args.families, args.maps = ["small"], 2
+    import jax
+    import numpy as np
+
+    import jaxnav
+    from jaxnav import belief, evaluation
+    from jaxnav.planners import belief_planner, reactive
+    from jaxnav.planners.vi_planner import VIPlanner
+    from jaxnav.run import checkpoint, trainer
+    from jaxnav.run.build import make_learner
+
+    trained = None
+    if args.run is not None and "learner" in args.methods:
+        step, meta = checkpoint.read_meta(args.run / "checkpoints")
+        algo0 = make_learner(meta["algo"], meta["config"])
+        rs, _ = checkpoint.restore(args.run / "checkpoints", trainer.abstract_state(algo0), step)
+        trained = (meta, rs.params)
+    rows = []
+    for fam in args.families:
+        env, params = jaxnav.make(fam)
+        keys = evaluation.heldout_keys(args.seed, args.maps)
+        for method in args.methods:
+            t0 = time.time()
+            if method == "learner":
+                if trained is None:
+                    continue
+                meta, net = trained
+                algo = make_learner(meta["algo"], dict(meta["config"], env=fam))
+                res, _ = evaluation.evaluate_policy(algo.env, algo.env_params, algo.policy(net), keys, args.maps)
+                name = f"{meta['algo']} (trained on {meta['config']['env']})"
+            elif method == "belief_planner":
+                benv = belief.BeliefEnv(env, params=params)
+                res, _ = evaluation.evaluate_policy(benv, params, belief_planner.make_policy(benv, params), keys, args.maps)
+                name = method
+            elif method == "thermal":
+                res, _ = evaluation.evaluate_policy(env, params, reactive.make_policy(params), keys, args.maps)
+                name = method
+            elif method == "value_iteration":
+                planner = VIPlanner(env, params)
+                pol = lambda obs, st: planner.policy(planner.plan(st.map))(obs, st)
+                res, _ = evaluation.evaluate_policy(env, params, pol, keys, args.maps)
+                name = "value_iteration (sees the map)"
+            else:
+                raise ValueError(f"--methods {method!r}: allowed values are learner, belief_planner, thermal, value_iteration")
+            ratio = (res["path_length_successful"]["mean"] / res["optimal_length"]["mean"]
+                     if res["success"]["count"] else float("nan"))
+            row = {"family": fam, "method": name, "maps": args.maps, "max_steps": int(params.max_steps),
+                   "success": res["success"]["rate"], "success_ci95": res["success"]["ci95"],
+                   "collision": res["collision"]["rate"], "timeout": res["timeout"]["rate"], "spl": res["spl"]["mean"],
+                   "path_over_optimum": ratio, "shorter_than_optimum": res["shorter_than_optimum"],
+                   "wall_s": round(time.time() - t0, 1)}
+            rows.append(row)
+            print(f"{fam:12s} {name:40s} success {100 * row['success']:5.1f}%  collision {100 * row['collision']:5.1f}%  "
+                  f"SPL {row['spl']:.3f}  ({row['wall_s']} s)", flush=True)
+    lines = ["| family | method | success | collision | timeout | SPL | path / L* | paths < L* |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lo, hi = r["success_ci95"]
+        lines.append(f"| {r['family']} | {r['method']} | {100 * r['success']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] | "
+                     f"{100 * r['collision']:.1f}% | {100 * r['timeout']:.1f}% | {r['spl']:.3f} | "
+                     f"{r['path_over_optimum']:.2f} | {r['shorter_than_optimum']} |")
+    table = "\n".join(lines)
+    print(table)
+    if common.wants_files(args):
+        meta = {"command": common.command("generalization", argv), "machine": common.describe(),
+                "loadavg_at_end": common.loadavg(),
+                "notes": [f"{args.maps} held-out maps per family (`evaluation.heldout_keys({args.seed})`), one episode "
+                          "each; each family's own max_steps; SPL against the exact optimum L*; path / L* over "
+                          "successful episodes (mean path / mean L*)."]}
+        print(common.save_results(args.name, rows, meta, table, results_dir=args.results_dir))
+    return rows
+
+
+if __name__ == "__main__":
+    main()
