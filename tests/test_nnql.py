@@ -81,7 +81,8 @@ def test_nnql_learns_open_scene():
     """Brax-style learning threshold: greedy success on a small fixed scene after a small budget."""
     cfg = NNQLConfig(env="scene:scenes/open.txt", n_envs=128, num_updates=1200, batch_size=256,
                      replay_capacity=50_000, learning_starts=256, reward="sparse", progress_weight=0.1,
-                     lr_end=1e-3, temperature_min=0.002)  # a constant rate and a low floor learn fastest here
+                     lr_end=1e-3, temperature_min=0.02)  # a constant rate learns fastest here; with swept
+    # collisions (the disc may not graze the block's corners) the 0.002 floor reached 41%, train.py's 0.02 floor 87.5%
     algo = make_learner("nnql", cfg)
     rs, _ = jax.jit(make_train(cfg, algo.env, algo.env_params))(jax.random.PRNGKey(0))
     obs, st = jax.vmap(algo.env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(9), 128), algo.env_params)
