@@ -57,7 +57,7 @@ def _robotino():
 # evaluation instances. max_steps >= 1.5 x 1.1 x the 99.9th percentile of L8 (8-connected shortest
 # path, grid.shortest_path_length, robot radius 0.5 m) over 1000 maps (keys split from key 0),
 # rounded up to a multiple of 50; the x 1.1 allows for the heading-constrained robot. Measured by
-# ``python -m jaxnav.generators.families 1000`` (the same maps on CPU and GPU). The 250 m rooms and
+# ``python -m benchmarks.family_stats 1000`` (the same maps on CPU and GPU). The 250 m rooms and
 # serpentine skip the flood fill (connected by construction; L8 was finite on all 1000 maps).
 def _rooms():
     """Rooms of a 5-level BSP (32 rooms), 4-6 m doors. L8: mean 153.8 m, p99.9 365.4 m, max 401.2 m;

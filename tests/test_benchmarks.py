@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in ("__init__", "common"))
 
 SMOKE = {
+    "family_stats": ["--quick"],
     "generalization": ["--quick", "--methods", "belief_planner", "thermal"],
     "optimal_check": ["--quick"],
     "large_scene": ["--quick", "--modes", "opaque", "--no-save"],

@@ -34,7 +34,7 @@ candidate; else each falls back to the empty map. ``check=False`` skips the floo
 the construction already guarantees connectivity and the map is large (the 250 m ``rooms`` and
 ``serpentine`` profiles; ``Rooms`` still falls back if a split wall got no door).
 ``generate(key)`` returns the map and the fallback level (0 = none) so the fallback rate can be
-measured: ``python -m jaxnav.generators.families 1000`` prints it with the L8 statistics behind
+measured: ``python -m benchmarks.family_stats 1000`` prints it with the L8 statistics behind
 the profiles' ``max_steps`` (docs/DESIGN.md "Map families").
 
 Backend-exact: every quantity near a rounding threshold is integer arithmetic (or a NumPy-made
@@ -615,7 +615,7 @@ class Clutter:
 
 
 # --------------------------------------------------------------------------------------------
-# Measurement (docs/DESIGN.md "Map families"): python -m jaxnav.generators.families [n] [profile ...]
+# Measurement (docs/DESIGN.md "Map families"): python -m benchmarks.family_stats [n] [profile ...]
 # --------------------------------------------------------------------------------------------
 def measure(gen, n: int = 1000, seed: int = 0, chunk: int = 200, with_l8: bool = True) -> dict:
     """Statistics of ``n`` maps of ``gen``: fallback rate, L8 (8-connected shortest path on the
@@ -661,22 +661,3 @@ def measure(gen, n: int = 1000, seed: int = 0, chunk: int = 200, with_l8: bool =
                 l8_mean=float(np.mean(lens)), l8_p999=float(np.percentile(lens, 99.9)), l8_max=float(np.max(lens)),
                 euclid_mean=float(np.mean(eucl)), ratio_min=float(np.min(lens / eucl)),
                 ratio_mean=float(np.mean(lens / eucl)), gen_s=gen_s)
-
-
-if __name__ == "__main__":
-    import json
-    import sys
-
-    from jaxnav.registry import PROFILES
-
-    args = sys.argv[1:]
-    with_l8 = "--no-l8" not in args
-    args = [a for a in args if a != "--no-l8"]
-    n = int(args[0]) if args else 1000
-    names = args[1:] or [k for k in PROFILES if k.split("-")[0] in ("rooms", "traps", "serpentine", "clutter")]
-    for name in names:
-        gen, params, _ = PROFILES[name]()
-        stats = measure(gen, n, with_l8=with_l8)
-        if with_l8:
-            stats["bound"] = round(stats["l8_p999"] * 1.5 * 1.1, 1)
-        print(json.dumps(dict(profile=name, max_steps=params.max_steps, **stats)), flush=True)
