@@ -3,7 +3,8 @@
 ``step(key, state, action, params) -> (obs, state, reward, terminated, truncated, info)``.
 When an episode ends, the env restarts the robot on the *same* map (a new episode: the map's
 start position and the start heading drawn with the map, the discs back at their start
-positions) and puts the pre-reset observation in ``info["final_observation"]``. Because that
+positions) and puts the pre-reset observation in ``info["final_observation"]`` (and the pose
+before the reset in ``info["final_pos"]``, ``info["final_theta"]``). Because that
 restart is the same every time, its observation is cached in the state (``reset_obs``), so a
 step casts its rays once; with sensor noise on it is recomputed with a fresh key. A new map only comes from
 ``reset``: drawing a map every step would cost more than the step itself (SPEC §5), so the
@@ -204,6 +205,23 @@ class NavEnv:
         theta = jax.random.uniform(k_theta, (), minval=-jnp.pi, maxval=jnp.pi)
         return self.reset_episode(k_ep, m, discs, theta, params)
 
+    def reset_batch(self, key: jax.Array, n: int, params: EnvParams | None = None):
+        """``n`` robots on ``n`` new maps: ``(obs [n, ...], EnvState [n])``.
+
+        ``vmap(reset)`` over ``n`` keys split from ``key``, unless the generator draws batches
+        itself (``generators.mixed.Mixed.batch``: a static split by family, each part its own
+        ``vmap``); then the maps come from one ``batch`` call and every robot its own episode."""
+        params = self.default_params if params is None else params
+        batch = getattr(self.generator, "batch", None)
+        if batch is None:
+            return jax.vmap(self.reset, in_axes=(0, None))(jax.random.split(key, n), params)
+        k_map, k_disc, k_theta, k_ep = jax.random.split(key, 4)
+        maps = batch(k_map, n)
+        discs = jax.vmap(self._init_discs, in_axes=(0, 0, None))(jax.random.split(k_disc, n), maps, params)
+        theta = jax.random.uniform(k_theta, (n,), minval=-jnp.pi, maxval=jnp.pi)
+        return jax.vmap(self.reset_episode, in_axes=(0, 0, 0, 0, None))(jax.random.split(k_ep, n), maps, discs,
+                                                                        theta, params)
+
     # -- observation ------------------------------------------------------------------------
     def sense(self, key: jax.Array, state: EnvState, target: jax.Array, params: EnvParams):
         """The range readings (m from the rim; ``params.num_rays``, 9 by default), their labels
@@ -302,6 +320,7 @@ class NavEnv:
         picked = tree_select(done, {k: getattr(state_re, k) for k in keep}, {k: getattr(state_st, k) for k in keep})
         state = state_st.replace(**picked)
         info["final_observation"] = obs
+        info["final_pos"], info["final_theta"] = state_st.pos, state_st.theta  # the pose before the reset
         obs = jax.lax.select(jnp.broadcast_to(done, obs.shape), obs_re, obs)
         return obs, state, reward, terminated, truncated, info
 

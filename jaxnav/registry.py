@@ -12,6 +12,7 @@ from typing import Callable
 from jaxnav.env import NavEnv
 from jaxnav.generators.families import Clutter, Rooms, Serpentine, Traps
 from jaxnav.generators.lattice import Lattice
+from jaxnav.generators.mixed import Mixed
 from jaxnav.generators.random_obstacles import RandomObstacles
 from jaxnav.checks import fail_unless
 from jaxnav.types import BACKENDS, EnvParams
@@ -109,6 +110,25 @@ def _clutter_250():
     return Clutter(width=250, height=250), THESIS.replace(max_steps=400), 0
 
 
+def _open_120():
+    """The thesis's random obstacles on a 120 m map (4-10 objects of 4-20 m): the open part of
+    ``mixed``. Start-goal 141 m; max_steps 400."""
+    gen = RandomObstacles(width=120, height=120, n_min=4, n_max=10, start=(10.0, 10.0), goal=(110.0, 110.0))
+    return gen, THESIS.replace(max_steps=400), 0
+
+
+MIXED_PARTS = ("open-120", "halls", "maze", "rooms", "traps", "serpentine", "clutter")
+
+
+def _mixed():
+    """The training mix of issue 16: the 120 m instances of every static family in equal parts,
+    the batch split statically by family (``generators.mixed.Mixed``; maze padded from 64 m).
+    ``max_steps`` 2000 covers the longest family (serpentine, 1950)."""
+    gens = {"open-120": _open_120()[0], "halls": _halls()[0], "maze": _maze()[0], "rooms": Rooms(), "traps": Traps(),
+            "serpentine": Serpentine(), "clutter": Clutter()}
+    return Mixed.of([(n, gens[n], 1.0) for n in MIXED_PARTS]), THESIS.replace(max_steps=2000), 0
+
+
 PROFILES: dict[str, Callable] = {
     "thesis-250": _thesis,
     "thesis-250-dynamic": _thesis_dynamic,
@@ -124,6 +144,8 @@ PROFILES: dict[str, Callable] = {
     "serpentine-250": _serpentine_250,
     "clutter": _clutter,
     "clutter-250": _clutter_250,
+    "open-120": _open_120,
+    "mixed": _mixed,
 }
 
 

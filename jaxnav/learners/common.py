@@ -59,7 +59,10 @@ class LearnerConfig:
     reward: Literal["thesis", "sparse"] = "thesis"
     """Table 5.1 ('thesis') or +1 goal / -1 collision ('sparse')"""
     progress_weight: float = 0.0
-    """reward per step length of progress toward the goal, added to either reward"""
+    """reward per step length of progress toward the goal (with obs='guided': along the belief route), added to either reward"""
+    obs: Literal["reactive", "guided"] = "reactive"
+    """observation: 'reactive' (eq. 5.13: V/I toward the goal) or 'guided' (V/I toward the belief
+    route's waypoint, plus the remaining route; jaxnav.guided)"""
 
     def validate_common(self) -> None:
         # Every float setting (a learner's own fields too) must be a finite float32: inf or nan
@@ -76,6 +79,7 @@ class LearnerConfig:
                  "finite numbers (|x| <= 3.4e38, float32)")
         need(self, self.exploration in ("boltzmann", "epsilon"), "exploration", "'boltzmann', 'epsilon'")
         need(self, self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
+        need(self, self.obs in ("reactive", "guided"), "obs", "'reactive', 'guided'")
         need(self, self.progress_weight >= 0, "progress_weight", ">= 0")
         need(self, self.backend in BACKENDS, "backend", ", ".join(map(repr, BACKENDS)))
         need(self, self.n_envs >= 1, "n_envs", "integers >= 1")
@@ -145,8 +149,8 @@ class ParallelEnvs:
 
     # -- the envs ---------------------------------------------------------------------------
     def reset_envs(self, key):
-        keys = jax.random.split(key, self.config.n_envs)
-        return jax.vmap(self.env.reset, in_axes=(0, None))(keys, self.env_params)
+        """Every robot on a new map (``env.reset_batch``: a mixed generator splits the batch by family)."""
+        return self.env.reset_batch(key, self.config.n_envs, self.env_params)
 
     def refresh_maps(self, rs):
         """New maps for every robot (episodes in flight are cut; no transition spans the cut)."""

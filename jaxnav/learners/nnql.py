@@ -26,7 +26,6 @@ from flax import struct
 
 from jaxnav.sensors import require_thesis_rays
 from jaxnav.types import ACTION_NAMES, NUM_ACTIONS, EnvState
-from jaxnav.env import OBS_SIZE
 from jaxnav import replay
 from jaxnav.checks import require_option as need
 from jaxnav.learners.common import LearnerConfig, ParallelEnvs, train_fn
@@ -202,11 +201,12 @@ class NNQL(ParallelEnvs):
 
     def init(self, key: jax.Array) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
-        params = self.net.init(k_net, jnp.zeros((1, len(OBS16) if self.config.obs_layout == "thesis16" else OBS_SIZE)))
         obs, env_state = self.reset_envs(k_env)
+        n_obs = obs.shape[-1]  # 20 (eq. 5.13) or 21 (the guided layout)
+        params = self.net.init(k_net, jnp.zeros((1, len(OBS16) if self.config.obs_layout == "thesis16" else n_obs)))
         cap = max(self.config.replay_capacity, 1)
         return RunnerState(params=params, target_params=params, opt_state=self.tx.init(params), env_state=env_state,
-                           obs=obs, buffer=replay.init(cap, OBS_SIZE), key=k_run, t=jnp.int32(0),
+                           obs=obs, buffer=replay.init(cap, n_obs), key=k_run, t=jnp.int32(0),
                            episodes=jnp.int32(0), ep_return=jnp.zeros((self.config.n_envs,), jnp.float32))
 
     def _targets(self, params, target_params, reward, done, next_obs, q_sa):

@@ -1,14 +1,15 @@
 """Build what a driver runs from a config: the env (``jaxnav.make``) and the learner on it.
 
 Learners never build their env (ARCHITECTURE.md): ``make_env`` turns a learner config's env
-fields (``env``, ``backend``, ``reward``, ``progress_weight``, ``safe_rule``) into
-``(env, env_params)``, and ``make_learner`` hands that env to the learner class.
+fields (``env``, ``backend``, ``reward``, ``progress_weight``, ``safe_rule``, ``obs``) into
+``(env, env_params)`` (``obs='guided'``: the env wrapped in ``jaxnav.guided.GuidedEnv``), and ``make_learner`` hands that env to the learner class.
 """
 from __future__ import annotations
 
 import dataclasses
 
 import jaxnav
+from jaxnav.guided import GuidedEnv
 from jaxnav.learners import linear_sarsa, nnql, tabular
 
 # name -> (learner class, config class, the config ``python train.py --algo NAME`` starts from)
@@ -27,6 +28,8 @@ def make_env(config, env_overrides: dict | None = None):
     env, params = jaxnav.make(config.env, backend=config.backend, **overrides)
     if not config.safe_rule:
         params = params.replace(safe_rule=False)
+    if getattr(config, "obs", "reactive") == "guided":
+        env = GuidedEnv(env, params=params)
     return env, params
 
 

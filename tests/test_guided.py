@@ -1,0 +1,200 @@
+"""The guided observation layout (jaxnav/guided.py) and the mixed-family batch
+(jaxnav/generators/mixed.py), issue 16 items 1 and 4, against NumPy references: angles and
+segment sampling in float64, hand-computed rewards, a NumPy rasterization of the box list."""
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import helpers
+from jaxnav import sensors
+from jaxnav.generators.mixed import Mixed
+from jaxnav.guided import GUIDED_OBS_SIZE, ROUTE_SCALE, GuidedEnv
+from jaxnav.types import FREE, NUM_RAYS, SS, WALL
+from jaxnav import world
+from jaxnav.planners import belief_planner
+
+
+def l_map():
+    """A wall across the map with a 4 m door at its right end: the goal is behind the wall, so the
+    belief route (and the waypoint) turns away from the straight line to the goal."""
+    g = np.zeros(helpers.SMALL_SHAPE, np.int8)
+    g[15:17, :26] = WALL
+    return helpers.map_from_grid(g, (6.5, 8.5), (6.5, 27.5), 1.0, 16)
+
+
+@functools.lru_cache(maxsize=None)
+def genv_of(progress_weight: float = 0.1):
+    env, params = helpers.make_env("small")
+    params = params.replace(reward="sparse", progress_weight=progress_weight)
+    return GuidedEnv(env, params=params), env, params
+
+
+@functools.lru_cache(maxsize=None)
+def drive_fn(genv, params, n_steps):
+    """Roll ``n_steps`` of the belief planner (through the guided env's safe rule); returns the per-step (obs, state, reward, info)
+    and the state before each step."""
+
+    def run(key, m):
+        obs, s = genv.reset_episode(key, m, helpers.no_discs(), jnp.float32(math.pi / 2), params)
+
+        def body(carry, xs):
+            obs, s = carry
+            k = xs
+            a = genv.apply_safe_rule(s, belief_planner.act(genv, obs, s, params, belief_planner.BeliefPlannerConfig()),
+                                     params)
+            obs2, s2, r, term, trunc, info = genv.step(k, s, a, params)
+            return (obs2, s2), dict(obs_before=obs, pos_before=s.env.pos, theta_before=s.env.theta,
+                                    wp_before=s.plan.waypoint, prop_before=s.env.prop, action=a, obs=obs2,
+                                    pos=info["final_pos"], theta=s2.env.theta, reward=r, done=term | trunc,
+                                    wp=s2.plan.waypoint, field=s2.plan.field, map=s2.env.map.grid)
+
+        return jax.lax.scan(body, (obs, s), jax.random.split(key, n_steps))[1]
+
+    return jax.jit(run)
+
+
+def np_sector(pos, theta, target):
+    """Index 0..8 of the ray heading (40 deg apart) nearest the bearing of ``target`` (float64)."""
+    bearing = math.atan2(target[1] - pos[1], target[0] - pos[0])
+    err = [abs((bearing - theta - math.radians(40 * i) + math.pi) % (2 * math.pi) - math.pi) for i in range(9)]
+    return int(np.argmin(err))
+
+
+def np_visible(grid, pos, target, r, big, res=1.0):
+    """In range and no occupied cell on the segment pos -> target (sampled every 1 mm; outside the map = wall)."""
+    pos, target = np.asarray(pos, np.float64), np.asarray(target, np.float64)
+    d = np.linalg.norm(target - pos)
+    if d - r > big:
+        return False
+    for t in np.linspace(0.0, 1.0, max(int(d / 1e-3), 2)):
+        x, y = pos + t * (target - pos)
+        i, j = int(math.floor(y / res)), int(math.floor(x / res))
+        if not (0 <= i < grid.shape[0] and 0 <= j < grid.shape[1]) or grid[i, j] != FREE:
+            return False
+    return True
+
+
+N_STEPS = 40
+
+
+@pytest.fixture(scope="module")
+def drive():
+    genv, env, params = genv_of()
+    out = jax.tree.map(np.asarray, drive_fn(genv, params, N_STEPS)(jax.random.key(1), l_map()))
+    return genv, env, params, out
+
+
+def test_guided_observation_against_references(drive):
+    genv, env, params, out = drive
+    assert out["obs"].shape == (N_STEPS, GUIDED_OBS_SIZE) == (N_STEPS, 21)
+    grid = out["map"][0]
+    lay = genv.layout(grid.shape)
+    goal = np.array([6.5, 27.5])
+    turned = 0
+    for t in range(N_STEPS):
+        if out["done"][t]:
+            continue
+        o, pos, theta, wp = out["obs"][t], out["pos"][t], out["theta"][t], out["wp"][t]
+        # D and U are the plain observation's (eq. 5.13)
+        plain = env.observation(jax.random.key(0), jax.tree.map(lambda x: x, _state_at(env, params, pos, theta)),
+                                params)
+        np.testing.assert_allclose(o[:NUM_RAYS], np.asarray(plain[:NUM_RAYS]), atol=1e-6)
+        np.testing.assert_array_equal(o[NUM_RAYS + 2:20], np.asarray(plain[NUM_RAYS + 2:20]))
+        # V: the sector of the waypoint, I: the waypoint in range and in sight on the true map
+        assert round(o[NUM_RAYS] * 8) == np_sector(pos, theta, wp), t
+        assert bool(o[NUM_RAYS + 1]) == np_visible(grid, pos, wp, params.robot_radius, params.max_range), t
+        # the remaining belief route through the waypoint
+        c = np.clip(np.floor(wp[::-1] / (lay.f * 1.0)).astype(int), 0, [lay.hc - 1, lay.wc - 1])
+        v = 0.0 if np.all(wp == goal) else out["field"][t][c[0], c[1]] * (lay.f / 5.0)
+        assert o[20] == pytest.approx(min((np.linalg.norm(wp - pos) + v) / ROUTE_SCALE, 1.0), abs=1e-5)
+        turned += np_sector(pos, theta, wp) != np_sector(pos, theta, goal)
+    assert turned > 0  # the waypoint is not the goal's bearing: the door is to the right
+
+
+def _state_at(env, params, pos, theta):
+    m = l_map()
+    _, s = helpers.place(env, m, float(theta), params)
+    return s.replace(pos=jnp.asarray(pos, jnp.float32))
+
+
+def test_progress_reward_is_potential_based_on_the_waypoint_and_the_safe_rule_aims_at_it(drive):
+    genv, env, params, out = drive
+    step = params.step_length
+    safe_steps = 0
+    for t in range(N_STEPS):
+        if out["done"][t]:
+            continue
+        wp0, p0, p1 = out["wp_before"][t], out["pos_before"][t], out["pos"][t]
+        prog = np.clip(np.linalg.norm(wp0 - p0) - np.linalg.norm(wp0 - p1), -step, step) / step
+        assert out["reward"][t] == pytest.approx(0.1 * prog, abs=1e-5), t
+        if out["prop_before"][t] == SS:
+            safe_steps += 1
+            bearing = math.atan2(wp0[1] - p0[1], wp0[0] - p0[0])
+            turns = np.asarray(world.TURNS[:world.FORWARD_ACTIONS], np.float64)
+            err = np.abs((bearing - out["theta_before"][t] - turns + math.pi) % (2 * math.pi) - math.pi)
+            assert out["action"][t] == int(np.argmin(err)), t
+    assert safe_steps > 0
+    # once the wall is seen the waypoint leads to the door on the right, off the line to the goal
+    assert np.any(out["wp_before"][:, 0] > 14.0)
+
+
+def test_guided_config_builds_the_guided_env_and_nnql_trains_on_21_inputs():
+    from jaxnav.learners import nnql
+    from jaxnav.run import build
+
+    cfg = nnql.NNQLConfig(env="small", obs="guided", n_envs=4, num_updates=3, batch_size=8, learning_starts=4,
+                          replay_capacity=64, reward="sparse", progress_weight=0.1)
+    algo = build.make_learner("nnql", cfg)
+    assert isinstance(algo.env, GuidedEnv)
+    rs = algo.init(jax.random.key(0))
+    assert rs.obs.shape == (4, 21) and rs.buffer.obs.shape[-1] == 21
+    assert rs.params["params"]["Dense_0"]["kernel"].shape[0] == 21
+    with pytest.raises(ValueError, match="obs"):
+        nnql.NNQLConfig(obs="map").validate()
+
+
+# --------------------------------------------------------------------------------------------
+# The mixed batch
+# --------------------------------------------------------------------------------------------
+def _np_raster(m, shape):
+    """NumPy rasterization of the valid boxes (cells whose centre lies in a box)."""
+    g = np.zeros(shape, np.int8)
+    b, lab, ok = np.asarray(m.boxes), np.asarray(m.box_label), np.asarray(m.box_valid)
+    ys, xs = np.mgrid[0:shape[0], 0:shape[1]] + 0.5
+    for k in np.nonzero(ok)[0]:
+        g[(xs > b[0, k]) & (xs < b[2, k]) & (ys > b[1, k]) & (ys < b[3, k])] = lab[k]
+    return g
+
+
+def test_mixed_batch_splits_statically_and_padding_keeps_the_world_exact():
+    big = helpers.map_from_grid(np.pad(np.full((4, 4), WALL, np.int8), ((10, 18), (10, 18))), (3.5, 3.5),
+                                (28.5, 28.5), 1.0, 8)
+    g = np.zeros((20, 12), np.int8)
+    g[8:10, 0:8] = WALL
+    small = helpers.map_from_grid(g, (2.5, 2.5), (2.5, 17.5), 1.0, 4)
+    mix = Mixed.of([("big", lambda k: big, 2.0), ("small", lambda k: small, 1.0)])
+    assert mix.shape == (32, 32) and mix.max_boxes == 16
+    assert mix.counts(7) == (5, 2) and mix.counts(3) == (2, 1) and sum(mix.counts(1000)) == 1000
+    maps = mix.batch(jax.random.key(0), 7)
+    assert maps.grid.shape == (7, 32, 32) and maps.boxes.shape == (7, 4, 16)
+    np.testing.assert_array_equal(mix.family(7), [0, 0, 0, 0, 0, 1, 1])
+    padded = jax.tree.map(lambda x: x[6], maps)
+    grid = np.asarray(padded.grid)
+    assert np.all(grid[:20, :12] == g) and np.all(grid[20:, :] == WALL) and np.all(grid[:, 12:] == WALL)
+    np.testing.assert_array_equal(_np_raster(padded, (32, 32)), grid)  # boxes = grid
+    # rays inside the small map hit the same things padded as unpadded (its border is now boxes)
+    _, params = helpers.make_env("small")
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        o = jnp.asarray(rng.uniform([0.6, 0.6], [11.4, 7.4]), jnp.float32)
+        d = sensors.ray_directions(jnp.float32(rng.uniform(-math.pi, math.pi)))
+        t0, l0 = sensors.cast(o, d, small, helpers.no_discs(), params)
+        t1, l1 = sensors.cast(o, d, padded, helpers.no_discs(), params)
+        np.testing.assert_allclose(np.asarray(t1), np.asarray(t0), atol=1e-5)
+        np.testing.assert_array_equal(np.asarray(l1), np.asarray(l0))
