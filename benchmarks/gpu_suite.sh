@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare (default: the ones without digits
-# or _full). Each step has its own time limit, so one slow
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 (default: the ones without
+# digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
+#   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
+#   the default) and against every box (JAXNAV_NEAR_BOXES=0, as before), thesis-250 and maze, same
+#   card, side by side; NNQL training memory (XLA's account, per robot) up to the largest N that
+#   fits, and timed where it fits; benchmarks.peers --skip-train if jaxmarl is installed.
 set -u
 cd "$(dirname "$0")/.."  # the repository root: the scripts run as modules of the benchmarks package
 export PYTHONUNBUFFERED=1
@@ -31,6 +35,28 @@ for s in "${steps[@]}"; do
       run 60 python3 -m benchmarks.ablations --merge benchmarks/results/abl_p{1,2,3,4}_"$tag".json --name ablations ;;
     mjx) [ -f benchmarks/mjx_throughput.py ] && run 120 python3 -m benchmarks.mjx_throughput ;;
     compare) [ -f benchmarks/compare_ch6.py ] && run 240 python3 -m benchmarks.compare_ch6 ;;
+    issue22)
+      env22() {  # LIMIT PROFILE TAG [VAR=VALUE ...]: one env_throughput run, its own result files
+        local limit=$1 prof=$2 tag=$3; shift 3
+        run "$limit" env "$@" python3 -m benchmarks.env_throughput --profile "$prof" --raycast boxes \
+          --n-envs 4096 65536 262144 --steps 100 --repeats 3 --map-pool 4096 --name "env_throughput_issue22_${prof}_${tag}"
+      }
+      env22 80 thesis-250 near
+      env22 80 thesis-250 all JAXNAV_NEAR_BOXES=0
+      run 60 python3 -m benchmarks.train_throughput --n-envs 131072 262144 524288 1048576 --memory-only --no-env-only \
+        --name train_memory_issue22
+      run 100 python3 -m benchmarks.train_throughput --n-envs 65536 262144 --steps 20 --repeats 2 --no-env-only \
+        --name train_throughput_issue22
+      env22 45 maze near
+      env22 45 maze all JAXNAV_NEAR_BOXES=0
+      if [ -f benchmarks/peers.py ] && python3 -c "import jaxmarl" >/dev/null 2>&1; then
+        run 90 python3 -m benchmarks.peers --skip-train --n-envs 4096 65536 --repeats 3 --jaxnav-profiles thesis-250 small \
+          --no-jaxmarl-step --name peers_issue22
+      else
+        echo "=== peers skipped: benchmarks/peers.py needs jaxmarl (pip install -e '.[bench]'), not installed here"
+      fi
+      # the device tool brings back only what is under $OUT: the result files of this step go there too
+      if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*issue22* "$OUT/results/" 2>/dev/null; fi ;;
     *) echo "unknown step $s" ;;
   esac
 done

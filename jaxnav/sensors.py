@@ -5,14 +5,29 @@ from the static ``EnvParams.num_rays`` / ``ray_fov_deg`` (see ``ray_offsets_deg`
 robot's rim to the first wall, object or disc, capped at ``R`` (``max_range``), and the label
 of what it hit (0 when nothing is within range). Noise, dropout and the Robotino IR response
 are optional and static in ``EnvParams``.
+
+Boxes in reach (issue 22): a ray of ``sense_all`` matters only up to ``R + r`` from the robot's
+centre, and only a box that near can be hit that near. So each step flags the boxes within
+``R + r`` by their point-box distance (``world.box_distances2``, what ``clearance`` reduces),
+casts the rays against those only, in ``NEAR_BOXES`` slots, and falls back to every box when
+more are in reach (overflow). Readings, labels and I_t are bit-identical to the full cast: every
+hit within reach is on a selected box and the min over boxes is exact (a hit beyond reach may
+differ, and reads as R, label 0, either way). Under ``vmap`` the fallback is taken by the whole
+batch at once (``jax.custom_batching``: one ``lax.cond`` on "any robot overflows", across nested
+vmaps too), since a per-robot select would pay for both casts. ``NEAR_BOXES = 0`` (env var
+``JAXNAV_NEAR_BOXES=0`` before import) casts against every box, as before; so do maps with fewer
+than ``near_min_boxes()`` boxes (48 on the CPU, where the selection does not pay at K = 32).
 """
 from __future__ import annotations
+
+import functools
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import geometry
+from jaxnav import geometry, world
 from jaxnav.types import NUM_RAYS, OBJECT, RAY_SPACING_DEG, WALL, Discs, EnvParams, Map
 
 RAY_OFFSETS = jnp.deg2rad(jnp.arange(NUM_RAYS, dtype=jnp.float32) * RAY_SPACING_DEG)  # [9]
@@ -54,11 +69,127 @@ def ray_directions(theta: jax.Array, num_rays: int = NUM_RAYS, fov_deg: float = 
 IR_A, IR_B = 0.4, 0.02  # in robotino mode ``sensor_noise`` is the std in volts
 
 
-def cast(o: jax.Array, d: jax.Array, m: Map, discs: Discs, params: EnvParams, grid_dda: int = 0):
+NEAR_BOXES = int(os.environ.get("JAXNAV_NEAR_BOXES") or 8)  # box slots the rays test each step (0 = all boxes)
+# Maps with fewer boxes than this cast against all of them. On the CPU the full test of K = 32
+# boxes vectorizes so well that the selection does not pay (thesis-250: x0.9-1.0; halls K = 64 and
+# maze K = 112: x1.3-3.6); None = the backend's default (``near_min_boxes``).
+NEAR_MIN_BOXES: int | None = int(os.environ["JAXNAV_NEAR_MIN_BOXES"]) if os.environ.get("JAXNAV_NEAR_MIN_BOXES") \
+    else None
+_CPU_NEAR_MIN_BOXES = 48
+# Slack on the reach in the overflow test, far above float32 rounding of the distances involved.
+_REACH_SLACK_REL, _REACH_SLACK_ABS = 1e-3, 1e-3
+
+
+def _box_hits(o, d, boxes, label, valid):
+    return geometry.first_hit(geometry.ray_boxes(o, d, boxes, valid), label)
+
+
+def _near_select(o, boxes, valid, reach, m: int):
+    """Indices [m] of the boxes within ``reach`` of ``o`` (in index order; ``K`` pads the unused
+    slots) and whether more than ``m`` are (overflow: the caller then casts against all).
+
+    Branch-free and gather-free: the in-reach flags are packed into 32-bit words and slot ``j``
+    takes the ``j``-th set bit (its word by prefix popcounts, its bit by a 5-step popcount
+    bisection), all slots at once. ``lax.top_k`` costs ~20x the whole cast on the CPU, and an
+    unrolled lowest-bit loop ~10x on K = 112 (XLA re-emits the chain per slot).
+    """
+    lim = reach * (1.0 + _REACH_SLACK_REL) + _REACH_SLACK_ABS
+    near = world.box_distances2(o, boxes, valid) < lim * lim  # [K]
+    k = near.shape[0]
+    u32 = jnp.uint32
+    words = []
+    for start in range(0, k, 32):
+        flags = near[start:start + 32]
+        bit = jnp.left_shift(u32(1), jnp.arange(flags.shape[0], dtype=u32))
+        words.append(jax.lax.reduce(jnp.where(flags, bit, u32(0)), u32(0), jax.lax.bitwise_or, (0,)))
+    words = jnp.stack(words)  # [n_words]
+    count = jax.lax.population_count(words).astype(jnp.int32)
+    incl = jnp.cumsum(count)
+    excl = incl - count
+    j = jnp.arange(m, dtype=jnp.int32)
+    in_word = (j[:, None] >= excl[None, :]) & (j[:, None] < incl[None, :])  # [m, n_words]: slot j's word
+    x = jnp.sum(jnp.where(in_word, words[None, :], u32(0)), axis=1, dtype=u32)
+    rank = j - jnp.sum(jnp.where(in_word, excl[None, :], 0), axis=1)  # slot j = bit number `rank` of x
+    w = jnp.sum(jnp.where(in_word, jnp.arange(words.shape[0], dtype=jnp.int32)[None, :], 0), axis=1)
+    p = jnp.zeros((m,), u32)  # the largest p with popcount(x below bit p) <= rank: that bit
+    for step in (16, 8, 4, 2, 1):
+        cand = p + u32(step)
+        below = jax.lax.population_count(x & (jnp.left_shift(u32(1), cand) - u32(1))).astype(jnp.int32)
+        p = jnp.where(below <= rank, cand, p)
+    idx = jnp.where(j < incl[-1], w * 32 + p.astype(jnp.int32), k)
+    return idx, incl[-1] > m
+
+
+def _near_hits(o, d, boxes, label, idx):
+    """``_box_hits`` against the boxes ``idx`` [m] only (``K``: an empty slot). A selected box is
+    valid (padding is never in reach), so only the boxes and labels are gathered."""
+    k = boxes.shape[-1]
+    i = jnp.minimum(idx, k - 1)
+    sel_boxes = boxes.at[:, i].get(mode="promise_in_bounds")
+    return _box_hits(o, d, sel_boxes, label.at[i].get(mode="promise_in_bounds"), idx < k)
+
+
+@functools.lru_cache(maxsize=None)
+def _near_caster(nb: int, m: int):
+    """``(o, d, boxes, label, valid, reach) -> (t [n], label [n])`` of the box hits, for arguments
+    with ``nb`` leading batch axes: the cast against the boxes in reach (``m`` slots) unless any
+    robot of the batch overflows, then the full cast for all. Its vmap rule adds a batch axis
+    (``nb + 1``), so the overflow test covers every vmapped axis and the ``cond`` stays a real
+    branch (under plain vmap it would become a select that runs both casts)."""
+
+    def batched(f, n_axes=nb):
+        for _ in range(n_axes):
+            f = jax.vmap(f)
+        return f
+
+    @jax.custom_batching.custom_vmap
+    def fn(o, d, boxes, label, valid, reach):
+        idx, over = batched(functools.partial(_near_select, m=m))(o, boxes, valid, reach)
+        return jax.lax.cond(jnp.any(over),
+                            lambda: batched(_box_hits)(o, d, boxes, label, valid),
+                            lambda: batched(_near_hits)(o, d, boxes, label, idx))
+
+    @fn.def_vmap
+    def rule(axis_size, in_batched, *args):
+        args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip(args, in_batched)]
+        return _near_caster(nb + 1, m)(*args), (True, True)
+
+    return fn
+
+
+def near_min_boxes() -> int:
+    """Fewest boxes a map needs for the cast against the boxes in reach: ``NEAR_MIN_BOXES``, else 48 on the CPU
+    and ``NEAR_BOXES + 1`` on other backends (read at trace time)."""
+    if NEAR_MIN_BOXES is not None:
+        return NEAR_MIN_BOXES
+    return _CPU_NEAR_MIN_BOXES if jax.default_backend() == "cpu" else NEAR_BOXES + 1
+
+
+def box_hits(o: jax.Array, d: jax.Array, m: Map, reach=None, near: int | None = None):
+    """First box hit (centre-to-hit distance [n], label [n]) of rays from ``o`` along ``d`` [n, 2].
+
+    ``reach`` None: every box. Otherwise only hits nearer than ``reach`` are exact (farther ones
+    may read as farther or as no hit): the rays are cast against the boxes within ``reach``, in
+    ``near`` slots (default ``NEAR_BOXES``), or against all boxes when more are in reach
+    (anywhere in the batch). ``near`` given: used whatever the box count; else only on maps of
+    ``near_min_boxes()`` boxes or more.
+    """
+    k = m.boxes.shape[-1]
+    if near is None:
+        near = NEAR_BOXES if k >= near_min_boxes() else 0
+    if reach is None or near <= 0 or k <= near:
+        return _box_hits(o, d, m.boxes, m.box_label, m.box_valid)
+    reach = jnp.asarray(reach, jnp.float32)
+    return _near_caster(0, int(near))(o, d, m.boxes, m.box_label, m.box_valid, reach)
+
+
+def cast(o: jax.Array, d: jax.Array, m: Map, discs: Discs, params: EnvParams, grid_dda: int = 0, reach=None):
     """Exact centre-to-hit distance [n] and hit label [n] of rays from ``o`` along ``d`` [n, 2].
 
     ``grid_dda > 0`` traverses the grid cell by cell (Amanatides–Woo, that many cells per ray)
     instead of the analytic box test; both are exact and agree (tests/test_geometry.py).
+    ``reach`` (analytic test only): hits beyond it need not be exact (``box_hits``); the sensor
+    passes ``R + r``, so its capped readings are unchanged.
     """
     size = m.size(params.resolution)
     t_border = geometry.ray_border(o, d, size)
@@ -69,7 +200,7 @@ def cast(o: jax.Array, d: jax.Array, m: Map, discs: Discs, params: EnvParams, gr
     else:
         # The border is merged after the reduction: appending it as a 33rd "box" would break
         # the K = 32 vector width of the slab test.
-        t_box, l_box = geometry.first_hit(geometry.ray_boxes(o, d, m.boxes, m.box_valid), m.box_label)
+        t_box, l_box = box_hits(o, d, m, reach)
         t_map = jnp.minimum(t_box, t_border)
         l_map = jnp.where(t_border <= t_box, WALL, l_box)
     if discs.pos.shape[0] > 0:
@@ -99,7 +230,9 @@ def sense_all(key: jax.Array, pos: jax.Array, theta: jax.Array, target, m: Map, 
         delta = target - pos
         goal_dist = jnp.linalg.norm(delta)
         d = jnp.concatenate([d, (delta / jnp.maximum(goal_dist, 1e-9))[None, :]], axis=0)
-    t, lab = cast(pos, d, m, discs, params, grid_dda)
+    # Hits beyond R + r from the centre read as R (label 0), and the goal ray only matters up
+    # to the goal (<= R + r when I_t can be 1): so only boxes within R + r need be cast against.
+    t, lab = cast(pos, d, m, discs, params, grid_dda, reach=params.max_range + params.robot_radius)
     visible = None
     if target is not None:
         visible = (goal_dist - params.robot_radius <= params.max_range) & (t[n] >= goal_dist)

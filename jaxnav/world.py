@@ -41,11 +41,18 @@ def motion(key: jax.Array, pos: jax.Array, theta: jax.Array, action: jax.Array, 
     return pos, theta, jnp.abs(turn), jnp.abs(step)
 
 
+def box_distances2(pos: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
+    """Squared distance [K] from the point ``pos`` to each box [4, K] (0 inside, ``INF`` for
+    padding): what ``clearance`` reduces, and what the ray caster ranks its nearest boxes by
+    (``sensors.NEAR_BOXES``; the same expression, so XLA can compute it once per step)."""
+    gx = jnp.maximum(jnp.maximum(boxes[0] - pos[0], pos[0] - boxes[2]), 0.0)
+    gy = jnp.maximum(jnp.maximum(boxes[1] - pos[1], pos[1] - boxes[3]), 0.0)
+    return jnp.where(valid, gx * gx + gy * gy, geometry.INF)
+
+
 def clearance(pos: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Array:
     """d_ro: exact distance from the robot's rim to the nearest box, disc or map border (m)."""
-    gx = jnp.maximum(jnp.maximum(m.boxes[0] - pos[0], pos[0] - m.boxes[2]), 0.0)
-    gy = jnp.maximum(jnp.maximum(m.boxes[1] - pos[1], pos[1] - m.boxes[3]), 0.0)
-    d2 = jnp.min(jnp.where(m.box_valid, gx * gx + gy * gy, geometry.INF), initial=geometry.INF)  # one sqrt, not K
+    d2 = jnp.min(box_distances2(pos, m.boxes, m.box_valid), initial=geometry.INF)  # one sqrt, not K
     d_border = geometry.point_border_distance(pos, m.size(params.resolution))
     d = jnp.minimum(jnp.sqrt(d2), d_border)
     if discs.pos.shape[0] > 0:

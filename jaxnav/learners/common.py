@@ -144,9 +144,39 @@ class ParallelEnvs:
         return lambda obs, env_state, key: self.act(params, obs, env_state, key, jnp.float32(explore))
 
     # -- the envs ---------------------------------------------------------------------------
-    def reset_envs(self, key):
-        keys = jax.random.split(key, self.config.n_envs)
-        return jax.vmap(self.env.reset, in_axes=(0, None))(keys, self.env_params)
+    def reset_envs(self, key, chunk: int = 4096):
+        """(obs [N], env_state [N]): a new map and episode per robot, robot i from
+        ``jax.random.split(key, N)[i]``, as one ``vmap(env.reset)`` over all N would give.
+
+        Beyond ``chunk`` robots the maps are drawn at most ``chunk`` at a time (a ``fori_loop``),
+        so the generator's temporaries (its candidate maps: ``tries`` x grid-sized float32 covers
+        per robot, ~46 GiB at N = 65,536 on thesis-250) scale with the chunk, not with N. Each
+        robot's numbers are the same as in one vmap (bit-identical). Chunk j of m holds the robots
+        j, j + m, j + 2m, ...: written in place into a [c, m] layout that is robot order as it
+        stands (no copy), and whose chunks are spread over every device of a batch-sharded layout
+        (each device draws its own robots).
+        """
+        n = self.config.n_envs
+        keys = jax.random.split(key, n)
+        reset = jax.vmap(self.env.reset, in_axes=(0, None))
+        if n <= chunk:
+            return reset(keys, self.env_params)
+        m0 = -(-n // chunk)  # chunks; a divisor of n if one is near, else the last chunk is padded
+        m = next((k for k in range(m0, min(n, 2 * m0) + 1) if n % k == 0), m0)
+        c = -(-n // m)
+        if c * m > n:
+            keys = jnp.concatenate([keys, keys[:c * m - n]])
+        keys = keys.reshape((c, m) + keys.shape[1:])  # robot i * m + j at [i, j]
+        out = jax.eval_shape(reset, keys[:, 0], self.env_params)
+        out = jax.tree.map(lambda s: jnp.zeros((s.shape[0], m) + s.shape[1:], s.dtype), out)
+
+        def body(j, acc):
+            part = reset(jax.lax.dynamic_index_in_dim(keys, j, axis=1, keepdims=False), self.env_params)
+            return jax.tree.map(lambda a, p: jax.lax.dynamic_update_index_in_dim(a, p, j, axis=1), acc, part)
+
+        out = jax.lax.fori_loop(0, m, body, out)
+        out = jax.tree.map(lambda a: a.reshape((c * m,) + a.shape[2:]), out)
+        return out if c * m == n else jax.tree.map(lambda a: a[:n], out)
 
     def refresh_maps(self, rs):
         """New maps for every robot (episodes in flight are cut; no transition spans the cut)."""
