@@ -382,6 +382,10 @@ def test_point_box_distance_matches_reference():
             n_inside += ref == 0
             np.testing.assert_allclose(got[a, k], ref, atol=1e-5)
     assert n_inside > 0
+    # the squared distance (clearance, and the boxes in reach of the rays): the same gaps, no sqrt
+    got2 = np.asarray(jax.jit(jax.vmap(geometry.point_box_distance2, in_axes=(0, None, None)))(pts, boxes.T, valid))
+    np.testing.assert_array_equal(got2[:, ~valid], float(geometry.INF))
+    np.testing.assert_array_equal(np.sqrt(got2[:, valid]), got[:, valid])
 
 
 def test_point_border_and_disc_distance():
