@@ -89,11 +89,22 @@ def first_hit(t: jax.Array, labels: jax.Array) -> tuple[jax.Array, jax.Array]:
     return t_min, jnp.where(t_min < INF, lab, 0).astype(jnp.int32)
 
 
-def point_box_distance(p: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
-    """Euclidean distance [K] from point ``p`` [2] to each box [4, K] (0 inside, ``INF`` for padding)."""
+def _point_box_gap2(p: jax.Array, boxes: jax.Array) -> jax.Array:
     gx = jnp.maximum(jnp.maximum(boxes[0] - p[0], p[0] - boxes[2]), 0.0)
     gy = jnp.maximum(jnp.maximum(boxes[1] - p[1], p[1] - boxes[3]), 0.0)
-    return jnp.where(valid, jnp.sqrt(gx * gx + gy * gy), INF)
+    return gx * gx + gy * gy
+
+
+def point_box_distance(p: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
+    """Euclidean distance [K] from point ``p`` [2] to each box [4, K] (0 inside, ``INF`` for padding)."""
+    return jnp.where(valid, jnp.sqrt(_point_box_gap2(p, boxes)), INF)
+
+
+def point_box_distance2(p: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
+    """Squared distance [K] from point ``p`` [2] to each box [4, K] (0 inside, ``INF`` for padding):
+    what ``world.clearance`` reduces (one sqrt, not K) and what the ray caster picks the boxes in
+    reach by (``sensors.NEAR_BOXES``; the same expression, so XLA can compute it once per step)."""
+    return jnp.where(valid, _point_box_gap2(p, boxes), INF)
 
 
 def point_border_distance(p: jax.Array, size: jax.Array) -> jax.Array:
