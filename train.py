@@ -1,4 +1,5 @@
-"""Train a jaxnav learner: ``python train.py`` (NNQL on the thesis profile, CPU, ~1 minute).
+"""Train a jaxnav learner: ``python train.py`` (the generalist: NNQL with the guided observation on
+the mixed map families, issue 16); ``--preset reactive`` is the thesis's reactive agent on thesis-250.
 
 ``--algo NAME`` picks the learner (every entry of ``jaxnav.run.trainer.ALGOS``); its options are
 ``--NAME.FIELD`` (``python train.py --help`` lists them all with meanings and defaults).
@@ -29,6 +30,9 @@ class Common:
 
     algo: str = "nnql"
     """learner to train"""
+    preset: Literal["generalist", "reactive"] = "generalist"
+    """nnql starting point: 'generalist' (guided observation on the belief route, mixed map families; issue 16)
+    or 'reactive' (the thesis's reactive agent on thesis-250). --nnql.FIELD options override either"""
     backend: Optional[str] = None
     """world backend for the learner ('raycast' or 'mjx'; default: the learner config's, 'raycast')"""
     seed: int = 0
@@ -106,6 +110,16 @@ def main(argv=None) -> int:
         return fail(f"{type(e).__name__}: {first} (JAXNAV_TRACEBACK=1 shows the traceback)")
 
 
+def _with_preset(cfg, preset: str):
+    """``cfg`` with the preset's values wherever it still holds the generalist default (a field
+    given on the command line keeps its value)."""
+    from jaxnav.learners import nnql
+
+    base = nnql.train_py_defaults()
+    keep = {k: v for k, v in nnql.PRESETS[preset].items() if getattr(cfg, k) == getattr(base, k)}
+    return dataclasses.replace(cfg, **keep)
+
+
 def _main(argv=None) -> int:
     args = tyro.cli(_args_class(), args=argv)
     from jaxnav.run import checkpoint, files
@@ -129,6 +143,8 @@ def _main(argv=None) -> int:
     except ValueError as e:
         return fail(str(e))
     cfg = getattr(args, args.algo)
+    if args.algo == "nnql" and args.preset != "generalist":
+        cfg = _with_preset(cfg, args.preset)
     if args.backend is not None:
         cfg = dataclasses.replace(cfg, backend=args.backend)
     try:

@@ -1,7 +1,7 @@
 """What each design choice of NNQL is worth (issue 6): every variant trained with several seeds,
 the seeds vmapped in one jitted call, all evaluated greedily on the same held-out maps.
 
-Each variant changes one thing of the ``python train.py`` configuration (``train_py_defaults``,
+Each variant changes one thing of the ``python train.py --preset reactive`` configuration (``reactive_defaults``,
 budget scaled by ``--n-envs``/``--num-updates``). Per variant, per seed: greedy success and SPL on
 ``--maps`` held-out maps (``evaluation.heldout_keys``; SPL against the exact optimum L*,
 ``evaluation.optimal_lengths``), and the area under the training learning curve (success rate of
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
 
     from jaxnav import evaluation
     from jaxnav.learners.common import run_chunks
-    from jaxnav.learners.nnql import train_py_defaults
+    from jaxnav.learners.nnql import reactive_defaults
     from jaxnav.run.build import make_learner
 
     keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     for name in args.variants:
         what, over, env_over = VARIANTS[name]
         refresh = max(1, args.num_updates * 2 // 5)  # two map redraws, as train.py's 1000 of 2500
-        cfg = train_py_defaults(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates,
+        cfg = reactive_defaults(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates,
                                 maps_refresh_every=refresh, **over)
         algo = make_learner("nnql", cfg, env_over)
         env, params = algo.env, algo.env_params

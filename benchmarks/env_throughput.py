@@ -38,6 +38,22 @@ GPU_TARGET = 200_000_000  # steps/s, best N, one H100
 GPU_EXTRA_N = (65536, 131072, 262144)
 
 
+WRAPS = ("none", "belief", "plan", "guided")
+
+
+def wrapped(env, params, wrap: str):
+    """``env`` as is or inside the belief wrappers (``--wrap``)."""
+    from jaxnav import belief, guided
+
+    if wrap == "none":
+        return env
+    if wrap == "belief":
+        return belief.BeliefEnv(env, plan=None, params=params)
+    if wrap == "plan":
+        return belief.BeliefEnv(env, params=params)
+    return guided.GuidedEnv(env, params=params)
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(
         prog="python -m benchmarks.env_throughput",
@@ -50,6 +66,9 @@ def parse_args(argv=None):
                         f"{' '.join(map(str, GPU_EXTRA_N))} where memory allows)")
     p.add_argument("--collision", choices=("swept", "endpoint", "both"), default="swept",
                    help="collision test of the step (EnvParams.swept_collision): the swept disc, the end point, or both side by side")
+    p.add_argument("--wrap", nargs="+", choices=WRAPS, default=["none"],
+                   help="time the env as is ('none') and/or wrapped: 'belief' (occupancy belief, jaxnav.belief), "
+                        "'plan' (+ route belief and waypoint), 'guided' (+ the guided observation, reward and shield)")
     p.add_argument("--steps", type=int, default=200, help="scan length (env steps per env) of one timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per point (best and median reported)")
     p.add_argument("--map-pool", type=int, default=16384, help="distinct maps drawn; larger N reuse them")
@@ -103,16 +122,17 @@ def measure(env, params, pool, n: int, steps: int, repeats: int, recompute_obs: 
 
 
 def markdown_table(rows: list[dict]) -> str:
-    head = ("| profile | raycast | collision | devices | N | steps/s (best) | steps/s (median) | first call s (compile+run) "
+    head = ("| profile | wrap | raycast | collision | devices | N | steps/s (best) | steps/s (median) | first call s (compile+run) "
             "| lower s | compile s | state KB/env |")
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 12]
     for r in rows:
+        w = r.get("wrap", "none")
         if r["status"] != "ok":
-            lines.append(f"| {r['profile']} | {r['raycast']} | {r.get('collision', 'swept')} | {r.get('devices', 1)} | {r['n_envs']} | {r['status']} | | | | | "
+            lines.append(f"| {r['profile']} | {w} | {r['raycast']} | {r.get('collision', 'swept')} | {r.get('devices', 1)} | {r['n_envs']} | {r['status']} | | | | | "
                          f"{r.get('state_bytes_per_env', 0) / 1000:.1f} |")
             continue
         lines.append(
-            f"| {r['profile']} | {r['raycast']} | {r.get('collision', 'swept')} | {r.get('devices', 1)} | {r['n_envs']} "
+            f"| {r['profile']} | {w} | {r['raycast']} | {r.get('collision', 'swept')} | {r.get('devices', 1)} | {r['n_envs']} "
             f"| {common.fmt_rate(r['steps_per_s_best'])} | {common.fmt_rate(r['steps_per_s_median'])} "
             f"| {r['first_call_s']:.2f} | {r['lower_s']:.2f} "
             f"| {r['compile_s']:.2f} | {r['state_bytes_per_env'] / 1000:.1f} |")
@@ -120,11 +140,11 @@ def markdown_table(rows: list[dict]) -> str:
 
 
 def target_lines(rows: list[dict], profile: str, backend: str, device_kind: str, cpu_count: int | None) -> list[str]:
-    ok = [r for r in rows if r["status"] == "ok"]
+    ok = [r for r in rows if r["status"] == "ok" and r.get("wrap", "none") == "none"]
     out = []
     if profile != "thesis-250":
         return [f"targets: defined for thesis-250 only (this run: {profile})"]
-    kb = max((r["state_bytes_per_env"] for r in rows), default=0) / 1000
+    kb = max((r["state_bytes_per_env"] for r in rows if r.get("wrap", "none") == "none"), default=0) / 1000
     out.append(f"memory target (EnvState < 256 KB per env): {kb:.1f} KB -> {'MET' if kb < 256 else 'NOT MET'}")
     if backend == "cpu":
         note = "" if cpu_count == 2 else f" (target set for the 2-core CPU; this machine has {cpu_count} cores)"
@@ -213,12 +233,18 @@ def main(argv=None):
 
     rows = []
     collisions = ["swept", "endpoint"] if args.collision == "both" else [args.collision]
-    for rc, col in [(rc, col) for rc in raycasts for col in collisions]:
+    pools = {"none": pool}
+    for wrap, rc, col in [(w, rc, col) for w in args.wrap for rc in raycasts for col in collisions]:
         env = env0 if rc == raycasts[0] else jaxnav.make(args.profile, raycast=rc)[0]
+        env = wrapped(env, params, wrap)
+        if wrap not in pools:  # the wrapped states of the same maps' keys (the belief rides in the state)
+            pools[wrap] = common.draw_pool(env, params, pool_n, args.reset_chunk)
+        pool = pools[wrap]
+        per_env = common.tree_bytes(pool) / pool_n
         params_c = params.replace(swept_collision=col == "swept")
         for n in n_list:
             devices = len(jax.devices()) if common.batch_sharding(n) else 1
-            base = {"profile": args.profile, "raycast": rc, "collision": col, "devices": devices}
+            base = {"profile": args.profile, "wrap": wrap, "raycast": rc, "collision": col, "devices": devices}
             need = 2 * per_env * n
             if mem_limit and need > args.mem_fraction * mem_limit:
                 row = {**base, "status": "skipped (memory)", "n_envs": n, "state_bytes_per_env": per_env}
@@ -226,8 +252,9 @@ def main(argv=None):
                       flush=True)
             else:
                 try:
-                    row = {**base, **measure(env, params_c, pool, n, args.steps, args.repeats, rc != raycasts[0])}
-                    print(f"  {rc:5s} N={n:>8d}  {common.fmt_rate(row['steps_per_s_best']):>15s} steps/s best "
+                    row = {**base, **measure(env, params_c, pool, n, args.steps, args.repeats,
+                                             rc != raycasts[0] and wrap == "none")}
+                    print(f"  {wrap:6s} {rc:5s} N={n:>8d}  {common.fmt_rate(row['steps_per_s_best']):>15s} steps/s best "
                           f"({common.fmt_rate(row['steps_per_s_median'])} median)  "
                           f"first call {row['first_call_s']:.2f} s  lower {row['lower_s']:.2f} s  "
                           f"compile {row['compile_s']:.2f} s", flush=True)

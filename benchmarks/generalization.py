@@ -4,7 +4,8 @@ optimum L* and path length over L* — for a trained checkpoint (``--run``, e.g.
 ``python train.py``), the belief planner (a map built from its own rays), the IR wall follower
 and the value-iteration oracle (which sees the whole map).
 
-``python -m benchmarks.generalization --run runs/<name> --maps 100``
+``python -m benchmarks.generalization --run runs/<name> [runs/<other> ...] --maps 100``
+(``--variant '' shield=false`` adds evaluation-time ablations of each run).
 """
 from __future__ import annotations
 
@@ -14,12 +15,38 @@ from pathlib import Path
 
 from benchmarks import common
 
-FAMILIES = ("thesis-250", "halls", "maze", "rooms", "traps", "serpentine", "clutter")
+FAMILIES = ("thesis-250", "thesis-250-dynamic", "halls", "maze", "rooms", "traps", "serpentine", "clutter",
+            "rooms-250", "traps-250", "serpentine-250", "clutter-250")
+
+
+def parse_variant(text: str) -> dict:
+    """'shield=false,obs=reactive' -> {'shield': False, 'obs': 'reactive'} (bools, ints, floats, strings)."""
+    out = {}
+    for item in filter(None, text.split(",")):
+        if "=" not in item:
+            raise ValueError(f"--variant {text!r}: items are KEY=VALUE")
+        k, v = item.split("=", 1)
+        low = v.lower()
+        if low in ("true", "false"):
+            out[k] = low == "true"
+        else:
+            try:
+                out[k] = int(v)
+            except ValueError:
+                try:
+                    out[k] = float(v)
+                except ValueError:
+                    out[k] = v
+    return out
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.generalization", description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", type=Path, default=None, help="a train.py run folder whose latest checkpoint is evaluated")
+    p.add_argument("--run", type=Path, nargs="*", default=[],
+                   help="train.py run folders whose latest checkpoints are evaluated (method 'learner')")
+    p.add_argument("--variant", nargs="*", default=[""],
+                   help="evaluation-time config overrides of each run, one row each: '' (as trained), "
+                        "'shield=false', 'obs=reactive,shield=false', ... (the ablations)")
     p.add_argument("--families", nargs="+", default=list(FAMILIES))
     p.add_argument("--methods", nargs="+", default=["learner", "belief_planner", "thermal", "value_iteration"])
     p.add_argument("--maps", type=int, default=100, help="held-out maps per family")
@@ -42,25 +69,29 @@ def main(argv=None):
     from jaxnav.run import checkpoint, trainer
     from jaxnav.run.build import make_learner
 
-    trained = None
-    if args.run is not None and "learner" in args.methods:
-        step, meta = checkpoint.read_meta(args.run / "checkpoints")
+    trained = []
+    for run in args.run if "learner" in args.methods else []:
+        step, meta = checkpoint.read_meta(run / "checkpoints")
         algo0 = make_learner(meta["algo"], meta["config"])
-        rs, _ = checkpoint.restore(args.run / "checkpoints", trainer.abstract_state(algo0), step)
-        trained = (meta, rs.params)
+        rs, _ = checkpoint.restore(run / "checkpoints", trainer.abstract_state(algo0), step)
+        trained.append((meta, rs.params))
+    learners = [(meta, net, v) for meta, net in trained for v in args.variant]
     rows = []
     for fam in args.families:
         env, params = jaxnav.make(fam)
         keys = evaluation.heldout_keys(args.seed, args.maps)
-        for method in args.methods:
+        todo = [(m, None) for m in args.methods if m != "learner"]
+        if "learner" in args.methods:
+            todo = [("learner", lv) for lv in learners] + todo
+        for method, lv in todo:
             t0 = time.time()
             if method == "learner":
-                if trained is None:
-                    continue
-                meta, net = trained
-                algo = make_learner(meta["algo"], dict(meta["config"], env=fam))
+                meta, net, variant = lv
+                cfg = dict(meta["config"], env=fam, **parse_variant(variant))
+                algo = make_learner(meta["algo"], cfg)
                 res, _ = evaluation.evaluate_policy(algo.env, algo.env_params, algo.policy(net), keys, args.maps)
-                name = f"{meta['algo']} (trained on {meta['config']['env']})"
+                obs = cfg.get("obs", "reactive")
+                name = f"{meta['algo']} {obs} (trained on {meta['config']['env']})" + (f" [{variant}]" if variant else "")
             elif method == "belief_planner":
                 benv = belief.BeliefEnv(env, params=params)
                 res, _ = evaluation.evaluate_policy(benv, params, belief_planner.make_policy(benv, params), keys, args.maps)

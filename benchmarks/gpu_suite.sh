@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -57,6 +57,19 @@ for s in "${steps[@]}"; do
       fi
       # the device tool brings back only what is under $OUT: the result files of this step go there too
       if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*issue22* "$OUT/results/" 2>/dev/null; fi ;;
+    issue16)  # the belief step beside the plain one; the generalist (python train.py) and the reactive
+      # preset trained and evaluated on every family (learner rows; the planners' rows are CPU figures)
+      run 75 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes --wrap none belief plan guided \
+        --n-envs 4096 16384 65536 --steps 50 --repeats 2 --map-pool 4096 --name env_throughput_issue16
+      R16=${RUNS16:-/tmp/runs16}
+      run 200 python3 train.py --runs-dir "$R16" --run-name generalist --overwrite --no-progress ${GEN_ARGS:-}
+      run 60 python3 train.py --preset reactive --runs-dir "$R16" --run-name reactive --overwrite --no-progress
+      run 200 python3 -m benchmarks.generalization --run "$R16/generalist" "$R16/reactive" --variant "" shield=false \
+        --methods learner --maps ${MAPS16:-200} --name generalization_learners_issue16
+      run 45 python3 eval.py "$R16/generalist" --env rooms --n-maps 16 --batch 16 --fig-runs 4 --out "$R16/eval_rooms"
+      if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*issue16* "$OUT/results/" 2>/dev/null
+        cp "$R16"/eval_rooms/*.png "$OUT/results/" 2>/dev/null; cp "$R16"/generalist/metrics.jsonl "$OUT/results/generalist_metrics.jsonl"
+        cp "$R16"/generalist/config.json "$OUT/results/generalist_config.json"; fi ;;
     *) echo "unknown step $s" ;;
   esac
 done

@@ -1,4 +1,4 @@
-"""NNQL learning benchmark (issue: NNQL end to end): how fast the default ``python train.py``
+"""NNQL learning benchmark (issue: NNQL end to end): how fast the reactive ``python train.py --preset reactive``
 configuration learns, measured on held-out maps.
 
 Reports the wall time (compile included, from the start) and env steps until the greedy policy
@@ -21,7 +21,7 @@ import numpy as np
 
 from benchmarks import common
 from jaxnav import evaluation
-from jaxnav.learners.nnql import NNQLConfig, train_py_defaults
+from jaxnav.learners.nnql import NNQLConfig, reactive_defaults
 from jaxnav.run.build import make_learner
 
 
@@ -29,8 +29,8 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.nnql_learning", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="thesis-250")
-    p.add_argument("--n-envs", type=int, default=train_py_defaults().n_envs)
-    p.add_argument("--num-updates", type=int, default=train_py_defaults().num_updates, help="update steps (train.py's default)")
+    p.add_argument("--n-envs", type=int, default=reactive_defaults().n_envs)
+    p.add_argument("--num-updates", type=int, default=reactive_defaults().num_updates, help="update steps (train.py --preset reactive's)")
     p.add_argument("--chunk", type=int, default=250, help="update steps between curve points")
     p.add_argument("--curve-maps", type=int, default=256)
     p.add_argument("--final-maps", type=int, default=1000)
@@ -53,7 +53,7 @@ def main(argv=None):
             raise SystemExit(f"--set {item}: unknown NNQLConfig field {k!r}; allowed: {sorted(fields)}")
         cur = getattr(NNQLConfig(), k)
         extra[k] = (v.lower() in ("1", "true", "yes")) if isinstance(cur, bool) else type(cur)(v)
-    cfg = train_py_defaults(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates, **extra)
+    cfg = reactive_defaults(env=args.env, n_envs=args.n_envs, num_updates=args.num_updates, **extra)
     algo = make_learner("nnql", cfg)
     env, params = algo.env, algo.env_params
 

@@ -6,7 +6,7 @@ is compiled once (time reported apart), then timed ``--repeats`` times (state do
 copy lives on the device). One update step = one env step of every robot + ``updates_per_step``
 SGD steps; env steps/s = N x steps / wall. Next to it, the same N and maps stepped with random
 actions and no learning (``env-only``), so the table shows what learning costs on top of the
-world. Variants are ``name:FIELD=VALUE,FIELD=VALUE`` overrides of ``train_py_defaults()``.
+world. Variants are ``name:FIELD=VALUE,FIELD=VALUE`` overrides of ``reactive_defaults()``.
 
 Memory (issue 22): XLA's own account of each compiled program (``compiled.memory_analysis()``,
 CPU and GPU alike): for the initial state (``init``: maps drawn, replay store allocated) and the
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=100, help="update steps per timed chunk")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--variant", action="append", default=None,
-                   help="name:FIELD=VALUE,... over train_py_defaults (default: the defaults only)")
+                   help="name:FIELD=VALUE,... over reactive_defaults (default: the defaults only)")
     p.add_argument("--no-env-only", action="store_true", help="skip the random-action env-only rows")
     p.add_argument("--memory-only", action="store_true",
                    help="compile init and the chunk and report XLA's memory account; run nothing")
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
 
-    from jaxnav.learners.nnql import train_py_defaults
+    from jaxnav.learners.nnql import reactive_defaults
     from jaxnav.run.build import make_learner
     from jaxnav.run.trainer import Layout
 
@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     def one_row(n, vname, over, n_dev):
         """Compile init and the chunk, read their memory, then (unless it cannot fit) time it."""
         row = {"n_envs": n, "variant": vname, "devices": n_dev, "overrides": over, "status": "ok"}
-        cfg = train_py_defaults(n_envs=n, num_updates=10 ** 6, **over)
+        cfg = reactive_defaults(n_envs=n, num_updates=10 ** 6, **over)
         algo = make_learner("nnql", cfg)
         layout = Layout(algo, n_dev)
         key = jax.random.PRNGKey(0)

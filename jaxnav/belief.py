@@ -54,13 +54,23 @@ belief grown by the robot radius (``grid.coarse_passability``: edges, so a door 
 unknown = free. It is recomputed only in the step's window; outside it the stored flags stay
 (stale tiles read as free). Object-made blockages are stored beside the static ones with a stamp
 and fall back to the static flags ``obj_ttl`` steps after they were last confirmed. An int16
-distance-to-goal field (``grid.coarse_relax``: ``sweeps`` Jacobi sweeps per step, warm-started
-from the last step, from the octile field of the empty grid at an episode start). The
+distance-to-goal field (``grid.coarse_relax``: ``sweeps`` Jacobi sweeps per step, run by
+``grid.coarse_sweeps``, warm-started from the last step, from the octile field of the empty grid
+at an episode start). The
 **waypoint**: the farthest point of the belief path (greedy descent of the field, one
 representative traversable point per coarse cell) within ``lookahead`` metres that a disc of
 the robot's radius + ``los_margin`` sees on the belief (``grid.segment_clear``); the goal itself when it is.
+Else the point of a ring around the robot (16 directions x 3 radii) in sight with the shortest
+route; the ring's radii share their rays' samples (clear to radius i = no sample before it blocked).
 Hysteresis: the waypoint changes only when it is reached (``reach``), blocked, when the new one
 is the goal, or when the route through the new one is ``hysteresis`` metres shorter.
+
+**CPU cost under vmap.** Gathers of small per-robot arrays, scatters and reductions over small
+axes are slow on XLA:CPU, elementwise work on small windows is fast: the route graph is one
+byte of move bits per coarse cell (``grid.coarse_open_bits``), a line-of-sight sample reads a
+cell's 3 x 3 block in one gather (``grid.neighbourhood_code``), the path descent is unrolled,
+minima over a few neighbours are explicit trees, and optimization barriers keep XLA from fusing
+the window into every shifted read that follows it (which recomputes it).
 """
 from __future__ import annotations
 
@@ -420,6 +430,9 @@ def _window_origin(pos: jax.Array, lay: Layout, res: float) -> jax.Array:
 def _tile_rep(a: jax.Array, lay: Layout, apron: int) -> jax.Array:
     """Per-cell view [wy·T + 2·apron, wx·T + 2·apron] of a tile slice [wy + 2, wx + 2] (static pattern)."""
     t = lay.tile
+    if apron <= t:  # repeat and slice (a gather of static indices is slow under vmap on the CPU)
+        rep = jnp.repeat(jnp.repeat(a, t, 0), t, 1)
+        return rep[t - apron:t - apron + lay.wy * t + 2 * apron, t - apron:t - apron + lay.wx * t + 2 * apron]
     ri = (np.arange(lay.wy * t + 2 * apron) - apron) // t + 1
     ci = (np.arange(lay.wx * t + 2 * apron) - apron) // t + 1
     return a[ri[:, None], ci[None, :]]
@@ -489,6 +502,9 @@ def _window_occupancy(win: dict, lay: Layout):
     return outside | (win["static"] > 0), outside | (win["static"] + win["objects"] > 0)
 
 
+_barrier = jax.lax.optimization_barrier
+
+
 def _pack(node, east, north):
     return (node.astype(jnp.uint8) * _BITS[0]) | (east.astype(jnp.uint8) * _BITS[1]) | (north.astype(jnp.uint8) * _BITS[2])
 
@@ -510,17 +526,24 @@ def _default_flags(lay: Layout) -> np.ndarray:
     return (bits | (bits << 3)).astype(np.uint8)
 
 
-def route_graph(p: PlanState, b: Belief, time, target, lay: Layout, cfg: BeliefConfig, res: float):
-    """The coarse graph the field is relaxed on (``grid.coarse_open8`` [8, hc, wc]) and the goal
-    cell: stale tiles read as free, object blockages older than ``obj_ttl`` fall back to the
-    static flags; the goal's cell is passable."""
+def _route_nodes(p: PlanState, b: Belief, time, target, lay: Layout, cfg: BeliefConfig, res: float):
+    """(node, east, north, goal cell) of the graph ``route_graph`` describes."""
     rep = lay.tile // lay.f
     fresh = jnp.repeat(jnp.repeat(b.tile_ep[1:-1, 1:-1] == b.episode, rep, 0), rep, 1)
     recent = fresh & (time - p.obj_t.astype(jnp.int32) < cfg.obj_ttl)
     bits = jnp.where(fresh, jnp.where(recent, p.flags >> 3, p.flags & 7), jnp.asarray(_default_flags(lay)) & 7)
     node, east, north = _unpack(bits)
     gc = coarse_cell(target, lay, res)
-    node = node.at[gc[0], gc[1]].set(True)
+    node = node | ((jnp.arange(lay.hc)[:, None] == gc[0]) & (jnp.arange(lay.wc)[None, :] == gc[1]))  # no scatter
+    return node, east, north, gc
+
+
+def route_graph(p: PlanState, b: Belief, time, target, lay: Layout, cfg: BeliefConfig, res: float):
+    """The coarse graph the field is relaxed on (``grid.coarse_open8`` [8, hc, wc]) and the goal
+    cell: stale tiles read as free, object blockages older than ``obj_ttl`` fall back to the
+    static flags; the goal's cell is passable. (``plan_update`` uses it packed:
+    ``grid.coarse_open_bits``.)"""
+    node, east, north, gc = _route_nodes(p, b, time, target, lay, cfg, res)
     return grid.coarse_open8(node, east, north), gc
 
 
@@ -536,23 +559,81 @@ def field_metres(v: jax.Array, lay: Layout, res: float) -> jax.Array:
 
 
 _RING_DIRS, _RING_RADII = 16, 3  # waypoint candidates around the robot: 16 directions x 3 radii
+_AROUND = ((0, 0),) + grid.COARSE_MOVES  # a coarse cell and its 8 neighbours
+
+
+def _moves_open(open8: jax.Array, c: jax.Array) -> jax.Array:
+    """bool [8]: the moves out of coarse cell ``c`` that ``open8`` allows; ``open8`` is
+    ``grid.coarse_open8``'s [8, hc, wc] or ``grid.coarse_open_bits``' packed [hc, wc] (one gather)."""
+    if open8.ndim == 3:
+        return open8[:, c[0], c[1]]
+    return (open8[c[0], c[1]] >> jnp.arange(8, dtype=jnp.uint8)) & 1 > 0
 
 
 def cost_to_go(v: jax.Array, open8: jax.Array, q: jax.Array, lay: Layout, res: float) -> jax.Array:
     """Route length (m) from point ``q`` on the coarse field ``v``: min over q's coarse cell and the
     neighbours the graph ``open8`` joins it to of V(c) + |q - centre(c)| (through walls nothing
-    leaks; unreachable cells and the outside: inf)."""
+    leaks; unreachable cells and the outside: inf). ``open8``: ``grid.coarse_open8`` [8, hc, wc]
+    or ``grid.coarse_open_bits`` [hc, wc]. Written per neighbour (small-axis reductions are slow
+    under vmap on the CPU)."""
     f = lay.f
-    c0 = jnp.floor(q[::-1] / (res * f)).astype(jnp.int32)
-    inside0 = (c0[0] >= 0) & (c0[0] < lay.hc) & (c0[1] >= 0) & (c0[1] < lay.wc)
-    c0 = jnp.clip(c0, 0, jnp.array([lay.hc - 1, lay.wc - 1]))
-    c = c0[None, :] + jnp.concatenate([jnp.zeros((1, 2), jnp.int32), jnp.array(grid.COARSE_MOVES, jnp.int32)])
-    joined = jnp.concatenate([jnp.ones((1,), bool), open8[:, c0[0], c0[1]]])
-    cc = jnp.clip(c, 0, jnp.array([lay.hc - 1, lay.wc - 1]))
-    val = v[cc[:, 0], cc[:, 1]]
-    centre = (cc[:, ::-1].astype(jnp.float32) + 0.5) * (res * f)
-    m = field_metres(val, lay, res) + jnp.linalg.norm(centre - q[None, :], axis=-1)
-    return jnp.where(inside0, jnp.min(jnp.where(joined & (val < grid.COARSE_CAP), m, jnp.inf)), jnp.inf)
+    r0 = jnp.floor(q[1] / (res * f)).astype(jnp.int32)
+    c0 = jnp.floor(q[0] / (res * f)).astype(jnp.int32)
+    inside0 = (r0 >= 0) & (r0 < lay.hc) & (c0 >= 0) & (c0 < lay.wc)
+    r0, c0 = jnp.clip(r0, 0, lay.hc - 1), jnp.clip(c0, 0, lay.wc - 1)
+    if open8.ndim == 3:
+        joined = lambda k: open8[k, r0, c0]
+    else:
+        b = open8[r0, c0]
+        joined = lambda k: (b & jnp.uint8(1 << k)) != 0
+    best = []
+    for k, (di, dj) in enumerate(_AROUND):
+        r, c = jnp.clip(r0 + di, 0, lay.hc - 1), jnp.clip(c0 + dj, 0, lay.wc - 1)
+        val = v[r, c]
+        dx = (c.astype(jnp.float32) + 0.5) * (res * f) - q[0]
+        dy = (r.astype(jnp.float32) + 0.5) * (res * f) - q[1]
+        m = field_metres(val, lay, res) + jnp.sqrt(dx * dx + dy * dy)
+        ok = val < grid.COARSE_CAP if k == 0 else joined(k - 1) & (val < grid.COARSE_CAP)
+        best.append(jnp.where(ok, m, jnp.inf))
+    while len(best) > 1:
+        best = [jnp.minimum(best[i], best[i + 1]) if i + 1 < len(best) else best[i] for i in range(0, len(best), 2)]
+    return jnp.where(inside0, best[0], jnp.inf)
+
+
+def _representatives(core: jax.Array, f: int):
+    """Per coarse cell of the window core (bool [f·hcw, f·wcw] traversable): the index (in the
+    f x f block, row-major) of its traversable fine cell nearest the block centre (the first such
+    index on ties), and whether it has one. Dense: f·f selects in a static order."""
+    off = (np.arange(f) + 0.5 - f / 2.0) ** 2
+    d2 = (off[:, None] + off[None, :]).reshape(-1)
+    order = np.argsort(d2, kind="stable")  # nearest first, then the lower index (argmin's tie rule)
+    best = jnp.full((core.shape[0] // f, core.shape[1] // f), int(order[-1]), jnp.int32)
+    for i in order[::-1]:
+        best = jnp.where(core[i // f::f, i % f::f], jnp.int32(i), best)
+    return best, core.reshape(core.shape[0] // f, f, core.shape[1] // f, f).any(axis=(1, 3))
+
+
+def _descend(v: jax.Array, bits: jax.Array, cur: jax.Array, n: int, lay: Layout) -> jax.Array:
+    """[n + 1, 2] coarse cells: ``cur`` and ``n`` steps of greedy descent of the field (to the
+    neighbour with the least move cost + V; strict descent only, so no cycles; else stay).
+    Unrolled, the argmin's picks as one-hot sums (gathers of per-robot arrays are slow under vmap)."""
+    moves = jnp.array(grid.COARSE_MOVES, jnp.int32)
+    costs = jnp.array(grid.COARSE_COSTS, jnp.int32)
+    big = grid.COARSE_CAP + 100
+    hi = jnp.array([lay.hc - 1, lay.wc - 1])
+    c, path = cur, [cur]
+    for _ in range(n):
+        nb = jnp.clip(c[None, :] + moves, 0, hi)
+        ok = _moves_open(bits, c)
+        vn = v[nb[:, 0], nb[:, 1]].astype(jnp.int32)
+        nv = jnp.where(ok, vn + costs, big)
+        one = jnp.arange(8) == jnp.argmin(nv)
+        best = jnp.min(nv)  # < big iff the pick is an allowed move
+        v_j = jnp.sum(jnp.where(one, vn, 0))
+        nb_j = jnp.sum(jnp.where(one[:, None], nb, 0), axis=0)
+        c = jnp.where((best < big) & (v_j < v[c[0], c[1]].astype(jnp.int32)), nb_j, c)
+        path.append(c)
+    return jnp.stack(path)
 
 
 def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target: jax.Array, geo: Geometry,
@@ -561,64 +642,50 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     relaxation sweeps of the (warm) field, and the waypoint with hysteresis."""
     res, f = geo.resolution, lay.f
     time = jnp.asarray(time, jnp.int32)
+    # Both channels at once as bit planes (bit 0: static, bit 1: with objects). The barriers keep
+    # XLA:CPU from fusing (and recomputing) the window into every shifted read of what follows.
     occ_s, occ_a = _window_occupancy(win, lay)
+    occ2 = _barrier(occ_s.astype(jnp.uint8) | (occ_a.astype(jnp.uint8) << 1))
     k = lay.inflate
     cut = (slice(k, -k), slice(k, -k))  # core + one ring, where the inflation is exact
-    trav_s = ~grid.inflate(occ_s, k)[cut]
-    trav_a = ~grid.inflate(occ_a, k)[cut]
-    bits_s = _pack(*grid.coarse_passability(trav_s, f))
-    bits_a = _pack(*grid.coarse_passability(trav_a, f))
+    trav2 = _barrier(~grid.dilate(occ2, k)[cut])  # the robot's centre fits (grid.inflate)
+    plane = lambda x, i: ((x >> i) & 1) > 0
+    node2, east2, north2 = grid.coarse_passability(trav2, f)
+    bits_s = _pack(plane(node2, 0), plane(east2, 0), plane(north2, 0))
+    bits_a = _pack(plane(node2, 1), plane(east2, 1), plane(north2, 1))
+    occ_a, trav_a = plane(occ2, 1), plane(trav2, 1)
     co = win["tile0"] * (lay.tile // f)  # coarse origin of the window
     old_t = jax.lax.dynamic_slice(p.obj_t, (co[0], co[1]), bits_s.shape)
     flags = jax.lax.dynamic_update_slice(p.flags, bits_s | (bits_a << 3), (co[0], co[1]))
     obj_t = jax.lax.dynamic_update_slice(p.obj_t, jnp.where(bits_s != bits_a, time, old_t).astype(jnp.int16),
                                          (co[0], co[1]))
     p = p.replace(flags=flags, obj_t=obj_t)
-    open8, gc = route_graph(p, b, time, target, lay, cfg, res)
+    node, east, north, gc = _route_nodes(p, b, time, target, lay, cfg, res)
+    bits = _barrier(grid.coarse_open_bits(node, east, north))  # [hc, wc] uint8: the route graph, packed
     restart = (time == 0) | jnp.any(p.target != target)
     v = jnp.where(restart, grid.coarse_octile((lay.hc, lay.wc), gc), p.field)
-    v = jax.lax.fori_loop(0, pcfg.sweeps, lambda _, x: grid.coarse_relax(x, open8, gc), v)
+    v = _barrier(grid.coarse_sweeps(v, bits, gc, pcfg.sweeps))
     # Representative point of each window coarse cell: its traversable fine cell nearest its centre.
     core_a = trav_a[1:-1, 1:-1]
     hcw, wcw = core_a.shape[0] // f, core_a.shape[1] // f
-    off = (np.arange(f) + 0.5 - f / 2.0) ** 2
-    d2 = jnp.asarray(off[:, None] + off[None, :], jnp.float32)  # [f, f]
-    blocks = core_a.reshape(hcw, f, wcw, f).transpose(0, 2, 1, 3).reshape(hcw, wcw, f * f)
-    score = jnp.where(blocks, d2.reshape(-1)[None, None, :], jnp.inf)
-    best = jnp.argmin(score, axis=-1)
-    rep_ok = jnp.isfinite(jnp.min(score, axis=-1))
+    rep_i, rep_ok = _representatives(core_a, f)
     wo = win["origin"] + lay.apron  # global cell of core [0, 0]
-    rep_rc = (jnp.stack([jnp.arange(hcw)[:, None] * f + best // f, jnp.arange(wcw)[None, :] * f + best % f], -1)
-              + wo)  # [hcw, wcw, 2] global fine cell
-    rep_xy = (rep_rc[..., ::-1].astype(jnp.float32) + 0.5) * res
     # Belief path: greedy descent of the field from the robot's best neighbouring coarse cell.
-    moves = jnp.array(grid.COARSE_MOVES, jnp.int32)
-    costs = jnp.array(grid.COARSE_COSTS, jnp.int32)
-    cap = grid.COARSE_CAP
     hc, wc = lay.hc, lay.wc
     rc = coarse_cell(pos, lay, res)
-    around = jnp.concatenate([jnp.zeros((1, 2), jnp.int32), moves])
-    cand = jnp.clip(rc[None, :] + around, 0, jnp.array([hc - 1, wc - 1]))
+    cand = jnp.clip(rc[None, :] + jnp.array(_AROUND, jnp.int32), 0, jnp.array([hc - 1, wc - 1]))
     centre = (cand[:, ::-1].astype(jnp.float32) + 0.5) * (res * f)
     val = v[cand[:, 0], cand[:, 1]].astype(jnp.float32) + jnp.linalg.norm(centre - pos, axis=-1) * (
         grid.COARSE_STRAIGHT / (f * res))
-    cur = cand[jnp.argmin(val)]
+    cur = jnp.sum(jnp.where((jnp.arange(9) == jnp.argmin(val))[:, None], cand, 0), axis=0)
     n_path = int(math.ceil(pcfg.lookahead / (f * res))) + 2
-
-    def descend(c, _):
-        nb = jnp.clip(c[None, :] + moves, 0, jnp.array([hc - 1, wc - 1]))
-        ok = open8[:, c[0], c[1]]
-        nv = jnp.where(ok, v[nb[:, 0], nb[:, 1]].astype(jnp.int32) + costs, cap + 100)
-        j = jnp.argmin(nv)
-        nxt = jnp.where(ok[j] & (v[nb[j, 0], nb[j, 1]] < v[c[0], c[1]]), nb[j], c)  # strict descent: no cycles
-        return nxt, nxt
-
-    _, path = jax.lax.scan(descend, cur, None, length=n_path)
-    path = jnp.concatenate([cur[None, :], path])  # [n_path + 1, 2] coarse cells
+    path = _descend(v, bits, cur, n_path, lay)  # [n_path + 1, 2] coarse cells
     lc = path - co
     in_win = (lc[:, 0] >= 0) & (lc[:, 0] < hcw) & (lc[:, 1] >= 0) & (lc[:, 1] < wcw)
     lcc = jnp.clip(lc, 0, jnp.array([hcw - 1, wcw - 1]))
-    pts = jnp.where((in_win & rep_ok[lcc[:, 0], lcc[:, 1]])[:, None], rep_xy[lcc[:, 0], lcc[:, 1]],
+    bi = rep_i[lcc[:, 0], lcc[:, 1]]
+    rep_rc = lcc * f + jnp.stack([bi // f, bi % f], -1) + wo  # global fine cell
+    pts = jnp.where((in_win & rep_ok[lcc[:, 0], lcc[:, 1]])[:, None], (rep_rc[:, ::-1].astype(jnp.float32) + 0.5) * res,
                     (path[:, ::-1].astype(jnp.float32) + 0.5) * (res * f))
     # Candidates in sight (on the belief, within the look-ahead, beyond reach): the path points, a
     # ring of points around the robot (when no path point is in sight, e.g. beside an obstacle face
@@ -627,29 +694,49 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     radii = pcfg.lookahead * jnp.arange(1, _RING_RADII + 1, dtype=jnp.float32) / _RING_RADII
     ring = pos[None, None, :] + radii[None, :, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)[:, None, :]
     cands = jnp.concatenate([pts, ring.reshape(-1, 2), target[None, :]])
-    is_goal = jnp.arange(cands.shape[0]) == cands.shape[0] - 1
+    n_c = cands.shape[0]
+    is_goal = jnp.arange(n_c) == n_c - 1
     n_los = int(math.ceil(pcfg.lookahead / (0.5 * res))) + 2
     los_r = min(geo.robot_radius + pcfg.los_margin, res)  # segment_clear looks one cell around
-    los = lambda q: grid.segment_clear(occ_a, win["origin"], res, pos, q, los_r, n_los)
-    ctg = lambda q: cost_to_go(v, open8, q, lay, res)
+    code = _barrier(grid.neighbourhood_code(occ_a))  # the window's 3 x 3 blocks, once for every segment
+    los = lambda q: grid.segment_clear_code(code, win["origin"], res, pos, q, los_r, n_los)
+    ctg = lambda q: cost_to_go(v, bits, q, lay, res)
     dist = jnp.linalg.norm(cands - pos[None, :], axis=-1)
-    ok = jax.vmap(los)(cands) & (dist <= pcfg.lookahead) & ((dist >= pcfg.reach) | is_goal)
-    cost = jnp.where(is_goal, 0.0, jax.vmap(ctg)(cands)) + dist
+    # Line of sight: the ring's radii share their rays (a disc clear to radius i is clear to every
+    # sample before it), sampled as densely as the path's segments; the others one segment each.
+    m = -(-(n_los - 1) // _RING_RADII)  # samples per radius step
+    step = jnp.arange(1, m + 1, dtype=jnp.float32) / m
+    ca, sa = jnp.cos(ang)[:, None], jnp.sin(ang)[:, None]
+    hit = [grid.points_blocked(code, win["origin"], res, pos[0], pos[1], los_r)]
+    for i in range(_RING_RADII):
+        t = radii[i] * step if i == 0 else radii[i - 1] + (radii[i] - radii[i - 1]) * step  # [m]
+        b = grid.points_blocked(code, win["origin"], res, pos[0] + t[None, :] * ca, pos[1] + t[None, :] * sa, los_r)
+        hit.append(hit[-1] | functools.reduce(jnp.bitwise_or, [b[:, j] for j in range(m)]))  # [dirs]
+    ring_clear = ~jnp.stack(hit[1:], -1).reshape(-1)  # [dirs * radii], the order of ``ring``
+    seg_clear = jax.vmap(los)(jnp.concatenate([pts, target[None, :]]))
+    los_c = jnp.concatenate([seg_clear[:-1], ring_clear, seg_clear[-1:]])
+    ok = los_c & (dist <= pcfg.lookahead) & ((dist >= pcfg.reach) | is_goal)
+    ctg_c = jax.vmap(ctg)(cands)
+    cost = jnp.where(is_goal, 0.0, ctg_c) + dist
     n_pts = pts.shape[0]
-    on_path = jnp.arange(cands.shape[0]) < n_pts
+    on_path = jnp.arange(n_c) < n_pts
     # The farthest path point in sight; else the ring point in sight with the shortest route
     # (preferring far points: 0.1 m of route per metre of distance); the goal when in sight.
-    j_path = jnp.argmax(jnp.where(ok & on_path, jnp.arange(cands.shape[0]), -1))
+    j_path = jnp.argmax(jnp.where(ok & on_path, jnp.arange(n_c), -1))
     j_ring = jnp.argmin(jnp.where(ok & ~on_path, cost - 0.1 * dist, jnp.inf))
-    j = jnp.where(ok[-1], cands.shape[0] - 1, jnp.where(jnp.any(ok & on_path), j_path, j_ring))
+    j = jnp.where(ok[-1], n_c - 1, jnp.where(jnp.any(ok & on_path), j_path, j_ring))
     # None in sight: the first path point beyond reach (the rays keep the robot safe on the way,
     # and what they see reroutes the path).
-    d_path = jnp.linalg.norm(pts - pos[None, :], axis=-1)
-    j0 = jnp.argmax((d_path >= pcfg.reach) | (jnp.arange(pts.shape[0]) == pts.shape[0] - 1))
+    d_path = dist[:n_pts]
+    j0 = jnp.argmax((d_path >= pcfg.reach) | (jnp.arange(n_pts) == n_pts - 1))
+    one0 = jnp.arange(n_pts) == j0
+    pt0 = jnp.sum(jnp.where(one0[:, None], pts, 0.0), axis=0)
     found = jnp.any(ok)
-    new_wp = jnp.where(found, cands[j], pts[j0])
-    cost_new = jnp.where(found, cost[j], d_path[j0] + ctg(pts[j0]))
-    goal_new = found & is_goal[j]
+    one = jnp.arange(n_c) == j
+    new_wp = jnp.where(found, jnp.sum(jnp.where(one[:, None], cands, 0.0), axis=0), pt0)
+    cost_new = jnp.where(found, jnp.sum(jnp.where(one, cost, 0.0)),
+                         jnp.sum(jnp.where(one0, d_path + ctg_c[:n_pts], 0.0)))
+    goal_new = found & ok[-1]
     # Hysteresis against the current waypoint.
     wp = p.waypoint
     d_wp = jnp.linalg.norm(wp - pos)
@@ -717,6 +804,11 @@ class BeliefEnv:
         obs, es = self.env.reset_episode(key, m, discs, theta, params)
         return self._start(obs, es)
 
+    def reset_batch(self, key: jax.Array, n: int, params: EnvParams | None = None):
+        """``n`` robots on new maps (``NavEnv.reset_batch``), each with a fresh belief."""
+        obs, es = self.env.reset_batch(key, n, params)
+        return jax.vmap(self._start)(obs, es)
+
     def step(self, key: jax.Array, state: BeliefState, action: jax.Array, params: EnvParams | None = None):
         obs, es, reward, terminated, truncated, info = self.env.step(key, state.env, action, params)
         done = terminated | truncated
@@ -736,5 +828,5 @@ class BeliefEnv:
     def is_safe(self, state: BeliefState, params=None):
         return self.env.is_safe(state.env, params)
 
-    def apply_safe_rule(self, state: BeliefState, action, params=None):
-        return self.env.apply_safe_rule(state.env, action, params)
+    def apply_safe_rule(self, state: BeliefState, action, params=None, obs=None):
+        return self.env.apply_safe_rule(state.env, action, params, obs)

@@ -347,6 +347,9 @@ class NavEnv:
         params = self.default_params if params is None else params
         return (state.prop == SS) & params.safe_rule
 
-    def apply_safe_rule(self, state: EnvState, action: jax.Array, params: EnvParams | None = None) -> jax.Array:
-        """The executed action: the goal-seeking rule in SS, ``action`` (the policy's) elsewhere."""
+    def apply_safe_rule(self, state: EnvState, action: jax.Array, params: EnvParams | None = None,
+                        obs: jax.Array | None = None) -> jax.Array:
+        """The executed action: the goal-seeking rule in SS, ``action`` (the policy's) elsewhere.
+        ``obs`` (the observation the action was chosen on) is unused here; wrappers whose rule
+        reads the sensors take it (``jaxnav.guided.GuidedEnv``'s shield)."""
         return jnp.where(self.is_safe(state, params), self.safe_action(state), action)

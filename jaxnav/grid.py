@@ -27,10 +27,25 @@ def inflate(occ: jax.Array, cells: int) -> jax.Array:
     """
     if cells <= 0:
         return occ
+    if cells <= 4:  # separable shifted ORs: the same cells, far cheaper than reduce_window under vmap
+        return dilate(occ, cells)
     k = 2 * cells + 1
     padded = jnp.pad(occ.astype(jnp.int8), cells, constant_values=1)
     grown = jax.lax.reduce_window(padded, jnp.int8(0), jax.lax.max, (k, k), (1, 1), "VALID")
     return grown > 0
+
+
+def dilate(x: jax.Array, cells: int) -> jax.Array:
+    """``inflate`` of every bit plane of ``x`` [H, W] (bool or unsigned ints: OR of the square
+    neighbourhood, separably; the outside is all ones)."""
+    if cells <= 0:
+        return x
+    h, w = x.shape
+    fill = True if x.dtype == jnp.bool_ else jnp.iinfo(x.dtype).max
+    xp = jnp.pad(x, cells, constant_values=fill)
+    k = 2 * cells + 1
+    rows = functools.reduce(jnp.bitwise_or, [xp[i:i + h, :] for i in range(k)])
+    return functools.reduce(jnp.bitwise_or, [rows[:, j:j + w] for j in range(k)])
 
 
 def coarsen_free(free: jax.Array, f: int) -> jax.Array:
@@ -437,16 +452,15 @@ def coarse_passability(trav: jax.Array, f: int):
     straight wall can split a block.
     """
     core = trav[1:-1, 1:-1]
-    hf, wf = core.shape
-    hc, wc = hf // f, wf // f
-    node = core.reshape(hc, f, wc, f).any(axis=(1, 3))
-    # Columns f-1, 2f-1, ... (last column of each block) and the column after each of them.
-    cols = jnp.arange(wc) * f + f  # index in trav of the last column of block j (1-based ring offset)
-    left, right = core[:, cols - 1], trav[1:-1, cols + 1]  # [hf, wc]
-    east = (left & right).reshape(hc, f, wc).any(axis=1)
-    rows = jnp.arange(hc) * f + f
-    below, above = core[rows - 1, :], trav[rows + 1, 1:-1]  # [hc, wf]
-    north = (below & above).reshape(hc, wc, f).any(axis=2)
+    any_ = lambda xs: functools.reduce(jnp.bitwise_or, xs)
+    # Strided slices and explicit ORs: gathers and small-axis reductions are slow under vmap on
+    # the CPU. Works on bool masks and, plane by plane, on unsigned bit planes.
+    node = any_([core[a::f, b::f] for a in range(f) for b in range(f)])
+    # The last column of each block (core columns f-1, 2f-1, ...) and the column after it.
+    cross = core[:, f - 1::f] & trav[1:-1, f + 1::f]  # [hf, wc]
+    east = any_([cross[a::f] for a in range(f)])
+    cross = core[f - 1::f, :] & trav[f + 1::f, 1:-1]  # [hc, wf]
+    north = any_([cross[:, b::f] for b in range(f)])
     return node, east, north
 
 
@@ -473,20 +487,54 @@ def coarse_open8(node: jax.Array, east: jax.Array, north: jax.Array) -> jax.Arra
     return jnp.stack([e, w_, n, s_, ne, nw, se, sw])
 
 
+def coarse_open_bits(node: jax.Array, east: jax.Array, north: jax.Array) -> jax.Array:
+    """``coarse_open8`` packed: uint8 [hc, wc] whose bit k says whether move ``COARSE_MOVES[k]`` is
+    allowed (one byte per cell; what ``coarse_sweeps`` and the waypoint search read)."""
+    u = lambda m: m.astype(jnp.uint8)
+    e = u(east & node & _shift2(node, 0, 1, False))
+    n = u(north & node & _shift2(node, 1, 0, False))
+    w_ = _shift2(e, 0, -1, 0)
+    s_ = _shift2(n, -1, 0, 0)
+    ne = e & _shift2(n, 0, 1, 0) & n & _shift2(e, 1, 0, 0)
+    nw = w_ & _shift2(n, 0, -1, 0) & n & _shift2(w_, 1, 0, 0)
+    se = s_ & _shift2(e, -1, 0, 0) & e & _shift2(s_, 0, 1, 0)
+    sw = s_ & _shift2(w_, -1, 0, 0) & w_ & _shift2(s_, 0, -1, 0)
+    return e | (w_ << 1) | (n << 2) | (s_ << 3) | (ne << 4) | (nw << 5) | (se << 6) | (sw << 7)
+
+
+def _relax_once(v: jax.Array, allowed, goal: jax.Array) -> jax.Array:
+    """One sweep of ``coarse_relax``; ``allowed(k)`` the bool [hc, wc] mask of move k, ``goal`` the
+    goal cell's mask. One pad per sweep and a balanced min tree: a chain of compare-selects makes
+    XLA:CPU fuse (and recompute) every earlier candidate into each later one."""
+    cap = jnp.int16(COARSE_CAP)
+    h, w = v.shape
+    vp = jnp.pad(v, 1, constant_values=cap)
+    cands = [jnp.where(allowed(k), vp[1 + di:1 + di + h, 1 + dj:1 + dj + w] + jnp.int16(c), cap)
+             for k, ((di, dj), c) in enumerate(zip(COARSE_MOVES, COARSE_COSTS))]
+    while len(cands) > 1:
+        cands = [jnp.minimum(cands[i], cands[i + 1]) for i in range(0, len(cands), 2)]
+    return jnp.where(goal, jnp.int16(0), jnp.minimum(cands[0], cap))  # an open move to a cap cell stays cap
+
+
+def _goal_mask(shape, goal_cell: jax.Array) -> jax.Array:
+    h, w = shape
+    return (jnp.arange(h)[:, None] == goal_cell[0]) & (jnp.arange(w)[None, :] == goal_cell[1])
+
+
+def coarse_sweeps(v: jax.Array, bits: jax.Array, goal_cell: jax.Array, sweeps: int) -> jax.Array:
+    """``sweeps`` x ``coarse_relax`` on the packed graph ``bits`` (``coarse_open_bits``), in a
+    ``fori_loop`` (unrolled, XLA:CPU fuses the sweeps into each other and recomputes them)."""
+    goal = _goal_mask(v.shape, goal_cell)
+    allowed = lambda k: (bits & jnp.uint8(1 << k)) != 0
+    return jax.lax.fori_loop(0, sweeps, lambda _, x: _relax_once(x, allowed, goal), v)
+
+
 def coarse_relax(v: jax.Array, open8: jax.Array, goal_cell: jax.Array) -> jax.Array:
     """One Jacobi Bellman sweep of the int16 distance field ``v`` [hc, wc] on the coarse graph:
     v(c) <- min over allowed moves of cost + v(c + move), the goal cell 0, cells with no allowed
     move ``COARSE_CAP``. No min with the old value, so the field also RISES where the belief
     closed a route (warm starts converge from below as well as from above)."""
-    cap = jnp.int16(COARSE_CAP)
-    best = jnp.full(v.shape, cap, jnp.int16)
-    for k, ((di, dj), c) in enumerate(zip(COARSE_MOVES, COARSE_COSTS)):
-        cand = _shift2(v, di, dj, cap) + jnp.int16(c)
-        best = jnp.where(open8[k] & (cand < best), cand, best)
-    best = jnp.minimum(best, cap)
-    h, w = v.shape
-    goal = (jnp.arange(h)[:, None] == goal_cell[0]) & (jnp.arange(w)[None, :] == goal_cell[1])
-    return jnp.where(goal, jnp.int16(0), best)
+    return _relax_once(v, lambda k: open8[k], _goal_mask(v.shape, goal_cell))
 
 
 def coarse_octile(shape: tuple[int, int], goal_cell: jax.Array) -> jax.Array:
@@ -513,6 +561,54 @@ def coarse_distance(open8: jax.Array, goal_cell: jax.Array, max_iters: int) -> j
     return jax.lax.while_loop(lambda c: c[1] & (c[2] < max_iters), body, (v0, jnp.bool_(True), jnp.int32(0)))[0]
 
 
+_NB9 = tuple((a, b) for a in (-1, 0, 1) for b in (-1, 0, 1))  # (d_row, d_col) of a cell's 3 x 3 block
+
+
+def neighbourhood_code(occ: jax.Array) -> jax.Array:
+    """int16 [h, w]: bit k of cell (i, j) = ``occ[i + a, j + b]`` for ``(a, b) = _NB9[k]`` (cells
+    outside the window occupied): a point's 3 x 3 block in one gather (``segment_clear_code``)."""
+    h, w = occ.shape
+    op = jnp.pad(occ, 1, constant_values=True)
+    return functools.reduce(jnp.bitwise_or, [op[1 + a:1 + a + h, 1 + b:1 + b + w].astype(jnp.int16) << k
+                                             for k, (a, b) in enumerate(_NB9)])
+
+
+def points_blocked(code: jax.Array, origin: jax.Array, resolution: float, x: jax.Array, y: jax.Array,
+                   radius: float) -> jax.Array:
+    """Whether an occupied cell lies within ``radius`` (<= one cell) of each point (``x``, ``y``)
+    (metres, any shape), on the window's ``neighbourhood_code`` (cell (0, 0) = global cell
+    ``origin``; outside the window occupied): one gather per point, the exact point-to-box
+    distance to the 3 x 3 cells around it, elementwise per axis (no small-axis reductions)."""
+    h, w = code.shape
+    col = jnp.floor(x / resolution).astype(jnp.int32)
+    row = jnp.floor(y / resolution).astype(jnp.int32)
+    lr, lc = row - origin[0], col - origin[1]
+    inside = (lr >= 0) & (lr < h) & (lc >= 0) & (lc < w)
+    # A point whose own cell is outside the window is blocked (that cell is occupied and near).
+    blk = jnp.where(inside, code[jnp.clip(lr, 0, h - 1), jnp.clip(lc, 0, w - 1)], jnp.int16(0x1FF))
+
+    def g2(cell, p, d):  # squared distance along one axis to the cell ``cell + d``
+        lo = (cell + d).astype(jnp.float32) * resolution
+        g = jnp.maximum(jnp.maximum(lo - p, p - (lo + resolution)), 0.0)
+        return g * g
+
+    gx = [g2(col, x, d) for d in (-1, 0, 1)]
+    gy = [g2(row, y, d) for d in (-1, 0, 1)]
+    r2 = jnp.float32(radius * radius)
+    near = functools.reduce(jnp.bitwise_or, [(gx[1 + b] + gy[1 + a] < r2).astype(jnp.int16) << k
+                                             for k, (a, b) in enumerate(_NB9)])
+    return (blk & near) != 0
+
+
+def segment_clear_code(code: jax.Array, origin: jax.Array, resolution: float, p0: jax.Array, p1: jax.Array,
+                       radius: float, n: int) -> jax.Array:
+    """``segment_clear`` on the window's ``neighbourhood_code`` (compute it once for many segments)."""
+    t = jnp.linspace(0.0, 1.0, n)
+    x = p0[0] + t * (p1[0] - p0[0])
+    y = p0[1] + t * (p1[1] - p0[1])
+    return ~jnp.any(points_blocked(code, origin, resolution, x, y, radius))
+
+
 def segment_clear(occ: jax.Array, origin: jax.Array, resolution: float, p0: jax.Array, p1: jax.Array,
                   radius: float, n: int) -> jax.Array:
     """Line of sight of a disc: True iff no occupied cell of ``occ`` lies within ``radius`` of the
@@ -521,16 +617,4 @@ def segment_clear(occ: jax.Array, origin: jax.Array, resolution: float, p0: jax.
     ``occ`` bool [h, w] is a local window whose cell (0, 0) is the global cell ``origin`` (row,
     col); cells outside the window count as occupied. Each point checks the exact point-to-box
     distance to the 3 x 3 cells around it (``radius`` <= one cell)."""
-    h, w = occ.shape
-    t = jnp.linspace(0.0, 1.0, n)[:, None]
-    pts = p0[None, :] + t * (p1 - p0)[None, :]  # [n, 2] (x, y)
-    c = jnp.floor(pts[:, ::-1] / resolution).astype(jnp.int32)  # [n, 2] (row, col)
-    off = jnp.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], jnp.int32)
-    cells = c[:, None, :] + off[None, :, :]  # [n, 9, 2] global
-    loc = cells - origin
-    inside = (loc[..., 0] >= 0) & (loc[..., 0] < h) & (loc[..., 1] >= 0) & (loc[..., 1] < w)
-    o = jnp.where(inside, occ[jnp.clip(loc[..., 0], 0, h - 1), jnp.clip(loc[..., 1], 0, w - 1)], True)
-    lo = cells[..., ::-1].astype(jnp.float32) * resolution  # (x0, y0) of each cell
-    g = jnp.maximum(jnp.maximum(lo - pts[:, None, :], pts[:, None, :] - (lo + resolution)), 0.0)
-    near = jnp.sum(g * g, axis=-1) < radius * radius
-    return ~jnp.any(o & near)
+    return segment_clear_code(neighbourhood_code(occ), origin, resolution, p0, p1, radius, n)

@@ -20,6 +20,12 @@ point of the belief path within ``lookahead`` in line of sight on the belief, wi
   the plain env is switched off. The sparse / Table 5.1 rewards stay.
 - **Safe-state rule** (thesis §5.3.6): in SS (nothing within range) the goal-seeking action
   aims at the waypoint.
+- **Shield** (``shield=SteerConfig()``, on by default; ``None`` for the ablation): an action
+  whose swept step is unsafe by what the robot sensed (``sensed_safe``: this step's rays and the
+  belief's occupied cells, never the true map) is replaced by the safe action nearest the
+  waypoint (``steer``, the belief planner's rule). Nine rays 40 deg apart cannot see a wall's end
+  face between them; the belief remembers it. Learners store the executed action, so Q-learning
+  learns from the shielded transitions.
 
 The terminal observation of an episode (``info["final_observation"]``, what NNQL bootstraps a
 timeout from) is guided with the waypoint of the step before, at the pose before the reset.
@@ -28,14 +34,88 @@ Evaluation, checkpoints and ``eval.py --env`` use this env whenever a learner co
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 
 from jaxnav import belief as bl
-from jaxnav import sensors, world
+from jaxnav import geometry, sensors, world
+from jaxnav.checks import checker
 from jaxnav.env import OBS_SIZE, NavEnv, target_sector
 from jaxnav.spaces import Box
 from jaxnav.types import NUM_RAYS, EnvParams, EnvState
+
+@dataclass(frozen=True)
+class SteerConfig:
+    """Steering at the waypoint by what the robot sensed: the belief planner's rule and the guided
+    env's shield (see ``sensed_safe`` and ``steer``)."""
+
+    safety_distance: float = 0.25
+    """clearance (m, rim) a step keeps from every point this step's rays hit"""
+    safety_steps: float = 1.5
+    """look-ahead of that check, in step lengths"""
+    belief_margin: float = 0.1
+    """clearance (m, rim) the swept step keeps from the belief's occupied cells"""
+    turn_tiebreak: float = 0.05
+    """metres of score per radian of turn (prefers straight moves on ties)"""
+
+    def validate(self) -> "SteerConfig":
+        need = checker(self, "SteerConfig.")
+        need(self.safety_distance >= 0, "safety_distance", ">= 0")
+        need(self.safety_steps > 0, "safety_steps", "> 0")
+        need(self.belief_margin >= 0, "belief_margin", ">= 0")
+        need(self.turn_tiebreak >= 0, "turn_tiebreak", ">= 0")
+        return self
+
+
+_NEAR = jnp.array([(a, b) for a in range(-2, 3) for b in range(-2, 3)], jnp.int32)  # [25, 2]
+
+
+def belief_blocked(benv: bl.BeliefEnv, state, a: jax.Array, b: jax.Array, radius: float) -> jax.Array:
+    """Whether the disc of ``radius`` swept along a -> b (a step of at most one cell) touches a cell the
+    belief holds occupied: the exact swept-disc test (``geometry.swept_disc_boxes``) against the
+    5 x 5 cells around the step's midpoint."""
+    lay = benv.layout(state.env.map.shape)
+    res = benv.geo.resolution
+    mid = 0.5 * (a + b)
+    c = jnp.floor(mid[::-1] / res).astype(jnp.int32)[None, :] + _NEAR  # [25, 2] (row, col)
+    occ = bl.logodds_at(state.belief, c, state.env.time, lay, benv.cfg, benv.ev) > 0
+    lo = c[:, ::-1].astype(jnp.float32) * res
+    boxes = jnp.concatenate([lo, lo + res], axis=1).T  # [4, 25]
+    hit, _ = geometry.swept_disc_boxes(a, b, boxes, occ, radius)
+    return jnp.any(hit)
+
+
+def sensed_safe(benv: bl.BeliefEnv, obs: jax.Array, state, params: EnvParams, cfg: SteerConfig):
+    """Which of the 8 actions are safe by what the robot sensed: ``(safe [8], room [8], next poses [8, 2])``.
+
+    Safe: the swept step keeps ``safety_distance`` (m, rim) from every point this step's rays hit
+    (``world.step_clearance`` over ``safety_steps`` step lengths) and ``belief_margin`` from every
+    cell the belief holds occupied (the memory of earlier rays: what lies between this step's
+    rays, e.g. a wall's end face). The map's true clearance and grid are never read."""
+    pos, theta = state.env.pos, state.env.theta
+    heading = world.wrap_angle(theta + world.TURNS)
+    nxt = pos[None, :] + (world.STEP_SIGN * params.step_length)[:, None] * geometry.unit(heading)  # [8, 2]
+    room = world.step_clearance(obs[:NUM_RAYS] * params.max_range, params, cfg.safety_steps)  # [8]
+    mem = jax.vmap(lambda q: belief_blocked(benv, state, pos, q, params.robot_radius + cfg.belief_margin))(nxt)
+    return (room >= cfg.safety_distance) & ~mem, room, nxt
+
+
+def steer_and_safe(benv: bl.BeliefEnv, obs: jax.Array, state, params: EnvParams, cfg: SteerConfig):
+    """``(steer's action, sensed_safe's safe [8])`` of one robot."""
+    safe, room, nxt = sensed_safe(benv, obs, state, params, cfg)
+    score = jnp.linalg.norm(nxt - state.plan.waypoint[None, :], axis=-1) + cfg.turn_tiebreak * jnp.abs(world.TURNS)
+    a = jnp.argmin(jnp.where(safe, score, jnp.inf))
+    return jnp.where(jnp.any(safe), a, jnp.argmax(room)).astype(jnp.int32), safe
+
+
+def steer(benv: bl.BeliefEnv, obs: jax.Array, state, params: EnvParams, cfg: SteerConfig) -> jax.Array:
+    """The belief planner's action (one robot): among the actions ``sensed_safe`` allows, the one
+    whose predicted pose (the noise-free motion of eq. 5.12) is nearest the waypoint, plus
+    ``turn_tiebreak`` x |turn| (rad); if none is safe, the one with the most room by the rays."""
+    return steer_and_safe(benv, obs, state, params, cfg)[0]
+
 
 GUIDED_OBS_SIZE = OBS_SIZE + 1  # 21
 ROUTE_SCALE = 200.0
@@ -55,7 +135,8 @@ class GuidedEnv(bl.BeliefEnv):
     module docstring). ``GuidedEnv(env, cfg=BeliefConfig(), plan=PlanConfig(), params=None)``."""
 
     def __init__(self, env: NavEnv, cfg: bl.BeliefConfig = bl.BeliefConfig(), plan: bl.PlanConfig = bl.PlanConfig(),
-                 params: EnvParams | None = None):
+                 params: EnvParams | None = None, shield: SteerConfig | None = SteerConfig()):
+        self.shield = shield.validate() if shield is not None else None
         if plan is None:
             raise ValueError("GuidedEnv needs a route belief: plan=PlanConfig() (allowed values: a PlanConfig)")
         super().__init__(env, cfg, plan, params)
@@ -128,5 +209,13 @@ class GuidedEnv(bl.BeliefEnv):
     def safe_action(self, state: bl.BeliefState) -> jax.Array:
         return world.goal_seeking_action(state.env.pos, state.env.theta, state.plan.waypoint)
 
-    def apply_safe_rule(self, state: bl.BeliefState, action, params=None):
-        return jnp.where(self.env.is_safe(state.env, params), self.safe_action(state), action)
+    def apply_safe_rule(self, state: bl.BeliefState, action, params=None, obs=None):
+        """The executed action: the waypoint-seeking rule in SS, else ``action``; then the shield
+        (when on and ``obs``, the observation the action was chosen on, is given): an action
+        ``sensed_safe`` refuses becomes ``steer``'s (the belief planner's) choice."""
+        params = self.default_params if params is None else params
+        a = jnp.where(self.env.is_safe(state.env, params), self.safe_action(state), action)
+        if self.shield is None or obs is None:
+            return a
+        best, safe = steer_and_safe(self, obs, state, params, self.shield)
+        return jnp.where(safe[a], a, best).astype(jnp.int32)

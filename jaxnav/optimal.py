@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import os
 from pathlib import Path
 
 import jax
@@ -229,7 +230,7 @@ def cached_lengths(maps, params, model: str = "lower", cache_dir=None) -> np.nda
         out = out + np.maximum(back - params.d_win, 0.0)
     try:
         d.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npy")
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")  # one per process: parallel writers do not collide
         np.save(tmp, out)
         tmp.replace(path)
     except OSError:

@@ -198,3 +198,29 @@ def test_mixed_batch_splits_statically_and_padding_keeps_the_world_exact():
         t1, l1 = sensors.cast(o, d, padded, helpers.no_discs(), params)
         np.testing.assert_allclose(np.asarray(t1), np.asarray(t0), atol=1e-5)
         np.testing.assert_array_equal(np.asarray(l1), np.asarray(l0))
+
+
+def test_train_py_defaults_are_the_guided_generalist_and_eval_py_applies_them(tmp_path):
+    """``python train.py`` (no preset) trains NNQL with the guided observation; the run's config
+    carries it, so ``eval.py --env`` evaluates on the guided env of another profile."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    tiny = ["--nnql.env", "small", "--nnql.n-envs", "4", "--nnql.num-updates", "4", "--nnql.batch-size", "8",
+            "--nnql.replay-capacity", "64", "--nnql.learning-starts", "4", "--chunk", "4", "--no-progress"]
+    p = subprocess.run([sys.executable, "train.py", *tiny, "--runs-dir", str(tmp_path), "--run-name", "g"], cwd=root,
+                       env=env, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr
+    cfg = json.loads((tmp_path / "g" / "config.json").read_text())["config"]
+    assert (cfg["obs"], cfg["shield"], cfg["updates_per_step"]) == ("guided", True, 4)
+    p = subprocess.run([sys.executable, "eval.py", str(tmp_path / "g"), "--n-maps", "2", "--batch", "2",
+                        "--no-round-trip", "--env", "scene:scenes/tiny.txt", "--json", "--out", str(tmp_path / "ev")],
+                       cwd=root, env=env, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout.strip().splitlines()[-1])["envs"]["scene:scenes/tiny.txt"]
+    assert abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9

@@ -49,7 +49,7 @@ RANGE_TOL = 1e-4
 def train_proc(tmp_path_factory):
     """``train.py --backend mjx`` with a tiny budget, started before everything else."""
     runs = tmp_path_factory.mktemp("mjx_runs")
-    args = [sys.executable, "train.py", "--backend", "mjx", "--nnql.env", "small", "--nnql.n-envs", "2",
+    args = [sys.executable, "train.py", "--backend", "mjx", "--preset", "reactive", "--nnql.env", "small", "--nnql.n-envs", "2",
             "--nnql.num-updates", "4", "--nnql.batch-size", "8", "--nnql.learning-starts", "2", "--chunk", "2",
             "--no-progress", "--runs-dir", str(runs), "--run-name", "mjx"]
     proc = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE,

@@ -15,7 +15,7 @@ from jaxnav.run import checkpoint, files, trainer
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(env="small", n_envs=8, num_updates=40, batch_size=32, replay_capacity=1024, learning_starts=16,
             reward="sparse", progress_weight=0.1)
-TINY_ARGS = ["--nnql.env", "small", "--nnql.n-envs", "8", "--nnql.num-updates", "40", "--nnql.batch-size", "32",
+TINY_ARGS = ["--preset", "reactive", "--nnql.env", "small", "--nnql.n-envs", "8", "--nnql.num-updates", "40", "--nnql.batch-size", "32",
              "--nnql.replay-capacity", "1024", "--nnql.learning-starts", "16", "--chunk", "20", "--no-progress"]
 
 

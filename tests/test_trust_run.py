@@ -21,7 +21,7 @@ import pytest
 from jaxnav.run import checkpoint, files, trainer
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = {"--nnql.env": "small", "--nnql.n-envs": "8", "--nnql.num-updates": "40", "--nnql.batch-size": "32",
+TINY = {"--preset": "reactive", "--nnql.env": "small", "--nnql.n-envs": "8", "--nnql.num-updates": "40", "--nnql.batch-size": "32",
         "--nnql.replay-capacity": "1024", "--nnql.learning-starts": "16", "--chunk": "20", "--checkpoint-every": "1"}
 
 

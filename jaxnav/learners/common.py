@@ -63,6 +63,9 @@ class LearnerConfig:
     obs: Literal["reactive", "guided"] = "reactive"
     """observation: 'reactive' (eq. 5.13: V/I toward the goal) or 'guided' (V/I toward the belief
     route's waypoint, plus the remaining route; jaxnav.guided)"""
+    shield: bool = True
+    """with obs='guided': replace actions that the robot's rays and belief show unsafe by the safe
+    action nearest the waypoint (jaxnav.guided, the belief planner's rule); False for the ablation"""
 
     def validate_common(self) -> None:
         # Every float setting (a learner's own fields too) must be a finite float32: inf or nan
@@ -126,9 +129,11 @@ class ParallelEnvs:
             return exploration.boltzmann(key, q, explore)
         return exploration.epsilon_greedy(key, q, explore)
 
-    def safe_rule(self, env_state, action):
-        """The executed actions: the goal-seeking rule in SS, ``action`` elsewhere (thesis §5.3.6)."""
-        return jax.vmap(self.env.apply_safe_rule, in_axes=(0, 0, None))(env_state, action, self.env_params)
+    def safe_rule(self, env_state, action, obs):
+        """The executed actions: the goal-seeking rule in SS, ``action`` elsewhere (thesis §5.3.6).
+        A guided env with its shield on (``jaxnav.guided``) also replaces actions that what the
+        robot sensed (``obs``' rays, its belief) shows unsafe."""
+        return jax.vmap(self.env.apply_safe_rule, in_axes=(0, 0, None, 0))(env_state, action, self.env_params, obs)
 
     def is_safe(self, env_state):
         return jax.vmap(self.env.is_safe, in_axes=(0, None))(env_state, self.env_params)
@@ -136,7 +141,7 @@ class ParallelEnvs:
     def act(self, params, obs, env_state, key=None, explore=None):
         """Alg. 5.4 line 10 / Alg. 5.1 line 5 (``key`` given: explore) or Alg. 5.5 line 11 (greedy),
         then the safe-state rule."""
-        return self.safe_rule(env_state, self.choose(self.q_values(params, obs), key, explore))
+        return self.safe_rule(env_state, self.choose(self.q_values(params, obs), key, explore), obs)
 
     def policy(self, params):
         """Greedy navigation policy ``(obs [N,20], env_state [N]) -> actions [N]`` (Alg. 5.5)."""

@@ -91,15 +91,30 @@ class NNQLConfig(LearnerConfig):
         return self
 
 
+# The thesis's reactive navigator as ``python train.py --preset reactive`` runs it (the ablations,
+# benchmarks/nnql_learning.py and the baselines measure it): sparse reward + progress
+# (docs/DESIGN.md), larger batches and a map refresh, which kept the greedy policy steadier between
+# checkpoints than the library defaults, and 64 hidden units: with the thesis's 8, 2 of 5 seeds
+# ended below 80% held-out success, with 64 all 5 reached 94.7-99.3%
+# (benchmarks/results/ablations_hidden8base_gpu-h100.md). ``--nnql.hidden 8`` is the thesis net.
+REACTIVE = dict(env="thesis-250", obs="reactive", n_envs=1024, num_updates=2500, batch_size=2048,
+                maps_refresh_every=1000, reward="sparse", progress_weight=0.1, hidden=64)
+# The generalist (issue 16), ``python train.py`` with no flags: the reactive settings with the guided
+# observation (V/I toward the belief route's waypoint, the shield) on the mixed families.
+# Four SGD steps per env step (a replay ratio of 8 samples per transition): the belief step costs far
+# more than an SGD step of the small network, so the extra fitting is nearly free.
+GENERALIST = dict(REACTIVE, env="mixed", obs="guided", shield=True, updates_per_step=4)
+PRESETS = {"generalist": GENERALIST, "reactive": REACTIVE}
+
+
+def reactive_defaults(**overrides) -> NNQLConfig:
+    """The thesis's reactive navigator of ``python train.py --preset reactive`` (``REACTIVE``)."""
+    return NNQLConfig(**{**REACTIVE, **overrides})
+
+
 def train_py_defaults(**overrides) -> NNQLConfig:
-    """The configuration ``python train.py`` runs with no arguments (benchmarks/nnql_learning.py
-    measures it): sparse reward + progress (docs/DESIGN.md), larger batches and a map refresh,
-    which kept the greedy policy steadier between checkpoints than the library defaults, and 64
-    hidden units: with the thesis's 8, 2 of 5 seeds ended below 80% held-out success, with 64 all
-    5 reached 94.7-99.3% (benchmarks/results/ablations_hidden8base_gpu-h100.md). ``--nnql.hidden 8`` is the thesis net."""
-    base = dict(env="thesis-250", n_envs=1024, num_updates=2500, batch_size=2048, maps_refresh_every=1000,
-                reward="sparse", progress_weight=0.1, hidden=64)
-    return NNQLConfig(**{**base, **overrides})
+    """The configuration ``python train.py`` runs with no arguments: the generalist (``GENERALIST``)."""
+    return NNQLConfig(**{**GENERALIST, **overrides})
 
 
 # Inputs of the thesis's stated 16-value state: D (9), V, I and the wall flags U of the five front
@@ -197,7 +212,7 @@ class NNQL(ParallelEnvs):
     def act(self, params, obs, env_state, key=None, explore=None):
         """Alg. 5.4 line 10 (``key`` given: explore) or Alg. 5.5 line 11 (greedy), then the safe rule."""
         a = self.choose(self.q_values(params, obs), key, explore)
-        return self.safe_rule(env_state, self.env_action(a))
+        return self.safe_rule(env_state, self.env_action(a), obs)
 
     def init(self, key: jax.Array) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)

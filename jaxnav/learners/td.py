@@ -123,7 +123,7 @@ class TDLearner(ParallelEnvs):
             k_fin, k_new = jax.random.split(key)
             a_fin = self.choose(q_next, k_fin, explore_next)  # the behaviour policy's choice at s'
             a_new = self.choose(self.q_values(params, obs_after), k_new, explore_next)  # at a restart
-            next_action = self.safe_rule(env_after, jnp.where(done, a_new, a_fin))
+            next_action = self.safe_rule(env_after, jnp.where(done, a_new, a_fin), obs_after)
             td = sarsa_td(q_sa, reward, discount, q_next, jnp.where(done, a_fin, next_action))
         else:  # Q-learning picks its next action at the next step, with the updated Q
             next_action = action

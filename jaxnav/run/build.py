@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 
 import jaxnav
-from jaxnav.guided import GuidedEnv
+from jaxnav.guided import GuidedEnv, SteerConfig
 from jaxnav.learners import linear_sarsa, nnql, tabular
 
 # name -> (learner class, config class, the config ``python train.py --algo NAME`` starts from)
@@ -29,7 +29,7 @@ def make_env(config, env_overrides: dict | None = None):
     if not config.safe_rule:
         params = params.replace(safe_rule=False)
     if getattr(config, "obs", "reactive") == "guided":
-        env = GuidedEnv(env, params=params)
+        env = GuidedEnv(env, params=params, shield=SteerConfig() if getattr(config, "shield", True) else None)
     return env, params
 
 
