@@ -26,6 +26,8 @@ point of the belief path within ``lookahead`` in line of sight on the belief, wi
   waypoint (``steer``, the belief planner's rule). Nine rays 40 deg apart cannot see a wall's end
   face between them; the belief remembers it. Learners store the executed action, so Q-learning
   learns from the shielded transitions.
+- ``aim="goal"`` (the ablation, ``LearnerConfig.guide_to``): V_t and I_t of the raw goal instead of
+  the waypoint (the rest unchanged): a policy that uses the waypoint loses its way.
 
 The terminal observation of an episode (``info["final_observation"]``, what NNQL bootstraps a
 timeout from) is guided with the waypoint of the step before, at the pose before the reset.
@@ -135,8 +137,11 @@ class GuidedEnv(bl.BeliefEnv):
     module docstring). ``GuidedEnv(env, cfg=BeliefConfig(), plan=PlanConfig(), params=None)``."""
 
     def __init__(self, env: NavEnv, cfg: bl.BeliefConfig = bl.BeliefConfig(), plan: bl.PlanConfig = bl.PlanConfig(),
-                 params: EnvParams | None = None, shield: SteerConfig | None = SteerConfig()):
+                 params: EnvParams | None = None, shield: SteerConfig | None = SteerConfig(), aim: str = "waypoint"):
+        if aim not in ("waypoint", "goal"):
+            raise ValueError(f"GuidedEnv aim={aim!r}: allowed values are 'waypoint', 'goal'")
         self.shield = shield.validate() if shield is not None else None
+        self.aim = aim
         if plan is None:
             raise ValueError("GuidedEnv needs a route belief: plan=PlanConfig() (allowed values: a PlanConfig)")
         super().__init__(env, cfg, plan, params)
@@ -150,7 +155,7 @@ class GuidedEnv(bl.BeliefEnv):
     def guide(self, obs: jax.Array, pos, theta, es: EnvState, plan: bl.PlanState, target, params: EnvParams):
         """The 21-value guided observation of pose (``pos``, ``theta``) on ``es``'s map, from the
         plain observation ``obs`` (its readings and wall flags) and the route belief ``plan``."""
-        wp = plan.waypoint
+        wp = plan.waypoint if self.aim == "waypoint" else target  # "goal": the ablation's raw goal
         delta = wp - pos
         d = jnp.linalg.norm(delta)
         direction = (delta / jnp.maximum(d, 1e-9))[None, :]

@@ -16,7 +16,7 @@ differ, and reads as R, label 0, either way). Under ``vmap`` the fallback is tak
 batch at once (``jax.custom_batching``: one ``lax.cond`` on "any robot overflows", across nested
 vmaps too), since a per-robot select would pay for both casts. ``NEAR_BOXES = 0`` (env var
 ``JAXNAV_NEAR_BOXES=0`` before import) casts against every box, as before; so do maps with fewer
-than ``near_min_boxes()`` boxes (48 on the CPU, where the selection does not pay at K = 32).
+than ``near_min_boxes()`` boxes (48: at K = 32 the selection does not pay, on the CPU nor on an H100).
 """
 from __future__ import annotations
 
@@ -72,10 +72,12 @@ IR_A, IR_B = 0.4, 0.02  # in robotino mode ``sensor_noise`` is the std in volts
 NEAR_BOXES = int(os.environ.get("JAXNAV_NEAR_BOXES") or 8)  # box slots the rays test each step (0 = all boxes)
 # Maps with fewer boxes than this cast against all of them. On the CPU the full test of K = 32
 # boxes vectorizes so well that the selection does not pay (thesis-250: x0.9-1.0; halls K = 64 and
-# maze K = 112: x1.3-3.6); None = the backend's default (``near_min_boxes``).
+# maze K = 112: x1.3-3.6). On one H100 thesis-250 (K = 32) ran at 0.96x (N = 65,536) and 0.87x
+# (N = 262,144) of the full cast (benchmarks/results/env_throughput_issue22_near{1,0}_gpu-h100.md),
+# so the GPU uses the same threshold. None = the default (``near_min_boxes``).
 NEAR_MIN_BOXES: int | None = int(os.environ["JAXNAV_NEAR_MIN_BOXES"]) if os.environ.get("JAXNAV_NEAR_MIN_BOXES") \
     else None
-_CPU_NEAR_MIN_BOXES = 48
+_DEFAULT_NEAR_MIN_BOXES = 48
 # Slack on the reach in the overflow test, far above float32 rounding of the distances involved.
 _REACH_SLACK_REL, _REACH_SLACK_ABS = 1e-3, 1e-3
 
@@ -158,11 +160,11 @@ def _near_caster(nb: int, m: int):
 
 
 def near_min_boxes() -> int:
-    """Fewest boxes a map needs for the cast against the boxes in reach: ``NEAR_MIN_BOXES``, else 48 on the CPU
-    and ``NEAR_BOXES + 1`` on other backends (read at trace time)."""
+    """Fewest boxes a map needs for the cast against the boxes in reach: ``NEAR_MIN_BOXES``, else 48
+    (read at trace time; every backend: see the note at ``NEAR_MIN_BOXES``)."""
     if NEAR_MIN_BOXES is not None:
         return NEAR_MIN_BOXES
-    return _CPU_NEAR_MIN_BOXES if jax.default_backend() == "cpu" else NEAR_BOXES + 1
+    return max(_DEFAULT_NEAR_MIN_BOXES, NEAR_BOXES + 1)
 
 
 def box_hits(o: jax.Array, d: jax.Array, m: Map, reach=None, near: int | None = None):

@@ -115,6 +115,18 @@ def test_guided_observation_against_references(drive):
         assert o[20] == pytest.approx(min((np.linalg.norm(wp - pos) + v) / ROUTE_SCALE, 1.0), abs=1e-5)
         turned += np_sector(pos, theta, wp) != np_sector(pos, theta, goal)
     assert turned > 0  # the waypoint is not the goal's bearing: the door is to the right
+    # the ablation's aim="goal": V/I of the raw goal, the rest unchanged
+    goal_env = GuidedEnv(env, params=params, aim="goal")
+    t = int(np.nonzero(~out["done"])[0][-1])
+    s = _state_at(env, params, out["pos"][t], out["theta"][t])
+    from jaxnav import belief as bl
+    p = bl.PlanState(flags=None, obj_t=None, field=jnp.asarray(out["field"][t]), target=jnp.asarray(goal, jnp.float32),
+                     waypoint=jnp.asarray(out["wp"][t]))
+    og = np.asarray(goal_env.guide(jnp.asarray(out["obs"][t]), s.pos, s.theta, s, p, s.target, params))
+    assert round(og[NUM_RAYS] * 8) == np_sector(out["pos"][t], out["theta"][t], goal)
+    assert bool(og[NUM_RAYS + 1]) == np_visible(grid, out["pos"][t], goal, params.robot_radius, params.max_range)
+    np.testing.assert_allclose(np.delete(og, [NUM_RAYS, NUM_RAYS + 1]), np.delete(out["obs"][t], [NUM_RAYS, NUM_RAYS + 1]),
+                               atol=1e-6)
 
 
 def _state_at(env, params, pos, theta):

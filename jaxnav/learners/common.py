@@ -63,6 +63,8 @@ class LearnerConfig:
     obs: Literal["reactive", "guided"] = "reactive"
     """observation: 'reactive' (eq. 5.13: V/I toward the goal) or 'guided' (V/I toward the belief
     route's waypoint, plus the remaining route; jaxnav.guided)"""
+    guide_to: Literal["waypoint", "goal"] = "waypoint"
+    """with obs='guided': what V/I point at; 'goal' is the ablation that hides the waypoint from the policy"""
     shield: bool = True
     """with obs='guided': replace actions that the robot's rays and belief show unsafe by the safe
     action nearest the waypoint (jaxnav.guided, the belief planner's rule); False for the ablation"""
@@ -83,6 +85,7 @@ class LearnerConfig:
         need(self, self.exploration in ("boltzmann", "epsilon"), "exploration", "'boltzmann', 'epsilon'")
         need(self, self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
         need(self, self.obs in ("reactive", "guided"), "obs", "'reactive', 'guided'")
+        need(self, self.guide_to in ("waypoint", "goal"), "guide_to", "'waypoint', 'goal'")
         need(self, self.progress_weight >= 0, "progress_weight", ">= 0")
         need(self, self.backend in BACKENDS, "backend", ", ".join(map(repr, BACKENDS)))
         need(self, self.n_envs >= 1, "n_envs", "integers >= 1")

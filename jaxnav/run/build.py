@@ -29,7 +29,8 @@ def make_env(config, env_overrides: dict | None = None):
     if not config.safe_rule:
         params = params.replace(safe_rule=False)
     if getattr(config, "obs", "reactive") == "guided":
-        env = GuidedEnv(env, params=params, shield=SteerConfig() if getattr(config, "shield", True) else None)
+        env = GuidedEnv(env, params=params, shield=SteerConfig() if getattr(config, "shield", True) else None,
+                        aim=getattr(config, "guide_to", "waypoint"))
     return env, params
 
 
