@@ -27,7 +27,7 @@ from jaxnav.generators.scene_file import (
 from jaxnav.types import BOX_MULTIPLE, FREE, OBJECT, WALL, EnvParams
 
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
-SHIPPED = ["office", "corridor", "tiny"]
+SHIPPED = ["office", "corridor", "tiny", "warehouse"]
 ROBOT_RADIUS = 0.5
 
 HEADER = "# a test scene\njaxnav-scene: 1\nresolution: 1.0\n"
@@ -195,7 +195,8 @@ def test_shipped_scenes(name):
 
 def test_shipped_sizes():
     sizes = {n: (load_scene(SCENES / f"{n}.txt").grid.shape, load_scene(SCENES / f"{n}.txt").resolution) for n in SHIPPED}
-    assert sizes == {"office": ((30, 40), 0.5), "corridor": ((20, 60), 1.0), "tiny": ((10, 12), 1.0)}
+    assert sizes == {"office": ((30, 40), 0.5), "corridor": ((20, 60), 1.0), "tiny": ((10, 12), 1.0),
+                     "warehouse": ((60, 80), 1.0)}
     assert (load_scene(SCENES / "office.txt").grid == OBJECT).any()
 
 
