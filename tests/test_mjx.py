@@ -230,7 +230,7 @@ def test_reset_step_contract(mjx_small, mjx_step):
         action = jax.random.randint(ka, (n,), 0, env.num_actions)
         obs, nxt, rew, term, trunc, info = mjx_step(jax.random.split(ks, n), state, action, params)
         assert set(info) == {"success", "collision", "timeout", "legs_done", "path_length", "energy", "steps",
-                             "prop", "final_observation"}
+                             "prop", "final_observation", "final_pos", "final_theta"}
         for o in (obs, info["final_observation"]):
             assert o.shape == (n, jaxnav.OBS_SIZE) and bool(jax.vmap(space.contains)(o).all())
         assert np.isfinite(np.asarray(rew)).all() and (np.abs(np.asarray(rew)) <= 1.0).all()

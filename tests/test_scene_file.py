@@ -378,11 +378,13 @@ def test_utf8_bom_accepted(tmp_path):
 
 def test_fixed_map_is_not_constant_folded():
     """The scene's map must reach XLA as opaque data: with the map baked in as a constant, XLA
-    constant-folded the planning grid's reduce-window (2 min for a 2000 x 2000 scene)."""
+    constant-folded the planning grid's inflation (2 min for a 2000 x 2000 scene). The inflation
+    (``grid.dilate``: ORs of shifted copies, or a reduce-window for large radii) must stay in the
+    compiled program."""
     gen = FixedScene(SCENES / "tiny.txt")
     f = jax.jit(jax.vmap(lambda k: grid_math.planning_grid(gen(k), 1.0, 0.5)[0]))
     hlo = f.lower(jax.random.split(jax.random.key(0), 2)).compile().as_text()
-    assert "reduce-window" in hlo, "the planning grid was folded into a constant"
+    assert "reduce-window" in hlo or " or(" in hlo, "the planning grid was folded into a constant"
     np.testing.assert_array_equal(np.asarray(f(jax.random.split(jax.random.key(1), 2))[0]),
                                   np.asarray(grid_math.planning_grid(scene_map(gen.scene), 1.0, 0.5)[0]))
 
