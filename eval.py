@@ -59,7 +59,7 @@ class Args:
     """temperature (or epsilon) of those runs (default: the run's floor, temperature_min / epsilon_min)"""
 
 
-NOT_FAMILIES = ("small", "robotino")  # ``--env all``: every built-in navigation family but these other scales
+NOT_FAMILIES = ("small", "robotino", "mixed")  # ``--env all``: every built-in family but these other scales and the training mix
 
 
 def env_names(requested, own: str) -> list[str]:

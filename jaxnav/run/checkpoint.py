@@ -62,8 +62,9 @@ def _drop_closed_loop(default):
 
 def quiet() -> None:
     """Keep Orbax/absl noise off the terminal (the CLIs call this once): absl logs only fatal
-    messages, and the "Event loop is closed" tracebacks of TensorStore reads that finish after a
-    failed restore are dropped (other unraisable exceptions are still printed)."""
+    messages, and the "Event loop is closed" tracebacks and unretrieved-future logs of TensorStore
+    reads that finish after a failed restore are dropped (other unraisable exceptions are still
+    printed)."""
     try:
         from absl import logging as absl_logging
 
@@ -71,6 +72,10 @@ def quiet() -> None:
     except ImportError:  # pragma: no cover
         pass
     logging.getLogger("absl").setLevel(logging.CRITICAL)
+    # TensorStore reads still in flight when a corrupt restore fails end as futures whose error
+    # nobody retrieves; asyncio logs each ("Future exception was never retrieved") when it is
+    # collected. The restore error itself is reported.
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     if not getattr(sys.unraisablehook, "_jaxnav_quiet", False):
         sys.unraisablehook = _drop_closed_loop(sys.unraisablehook)
         sys.unraisablehook._jaxnav_quiet = True
