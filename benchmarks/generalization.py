@@ -59,8 +59,6 @@ def main(argv=None):
     args = parse_args(argv)
     if args.quick:
         args.families, args.maps = ["small"], 2
-    import jax
-    import numpy as np
 
     import jaxnav
     from jaxnav import belief, evaluation
