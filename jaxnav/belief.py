@@ -811,10 +811,14 @@ class BeliefEnv:
 
     def step(self, key: jax.Array, state: BeliefState, action: jax.Array, params: EnvParams | None = None):
         obs, es, reward, terminated, truncated, info = self.env.step(key, state.env, action, params)
-        done = terminated | truncated
+        return obs, self._after_step(state, es, obs, terminated | truncated), reward, terminated, truncated, info
+
+    def _after_step(self, state: BeliefState, es: EnvState, obs: jax.Array, done: jax.Array) -> BeliefState:
+        """The state after an env step: a finished episode bumps the belief's episode (a lazy reset),
+        then the step's observation is folded in."""
         belief = state.belief.replace(episode=state.belief.episode + done.astype(jnp.int32))
         belief, plan = self._observe(belief, state.plan, es, obs)
-        return obs, BeliefState(env=es, belief=belief, plan=plan), reward, terminated, truncated, info
+        return BeliefState(env=es, belief=belief, plan=plan)
 
     # The belief as arrays (tests, figures).
     def logodds(self, state: BeliefState) -> jax.Array:

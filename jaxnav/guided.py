@@ -196,7 +196,6 @@ class GuidedEnv(bl.BeliefEnv):
         params = self.default_params if params is None else params
         plain = params.replace(progress_weight=0.0)  # the straight-line progress is replaced below
         obs, es, reward, terminated, truncated, info = self.env.step(key, state.env, action, plain)
-        done = terminated | truncated
         wp0 = state.plan.waypoint
         before = jnp.linalg.norm(wp0 - state.env.pos)
         after = jnp.linalg.norm(wp0 - info["final_pos"])
@@ -204,11 +203,10 @@ class GuidedEnv(bl.BeliefEnv):
         reward = reward + params.progress_weight * jnp.clip(before - after, -step, step) / step
         final = self.guide(info["final_observation"], info["final_pos"], info["final_theta"], es, state.plan,
                            state.env.target, params)
-        belief = state.belief.replace(episode=state.belief.episode + done.astype(jnp.int32))
-        belief, plan = self._observe(belief, state.plan, es, obs)
+        new = self._after_step(state, es, obs, terminated | truncated)
         info = dict(info, final_observation=final)
-        obs = self.guide(obs, es.pos, es.theta, es, plan, es.target, params)
-        return obs, bl.BeliefState(env=es, belief=belief, plan=plan), reward, terminated, truncated, info
+        obs = self.guide(obs, es.pos, es.theta, es, new.plan, es.target, params)
+        return obs, new, reward, terminated, truncated, info
 
     # -- the safe-state rule, aimed at the waypoint -------------------------------------------------
     def safe_action(self, state: bl.BeliefState) -> jax.Array:
