@@ -49,7 +49,7 @@ the whole belief. The arrays carry an apron of ``ceil(r / cell) + 1`` cells (out
 occupied) so the window's inflation and edges never leave them.
 
 **Route belief (``PlanConfig``, optional).** A coarse planning grid of ``f`` x ``f`` fine cells
-(``grid.coarse_factor``: 64 x 64 for 250 m maps) whose node/edge passability comes from the fine
+(``grid.coarse_factor``: 2 m, 125 x 125 for 250 m maps) whose node/edge passability comes from the fine
 belief grown by the robot radius (``grid.coarse_passability``: edges, so a door stays open),
 unknown = free. It is recomputed only in the step's window; outside it the stored flags stay
 (stale tiles read as free). Object-made blockages are stored beside the static ones with a stamp
@@ -141,8 +141,10 @@ class BeliefConfig:
 class PlanConfig:
     """The coarse planning grid, its distance field and the guidance waypoint."""
 
-    cells: int = 64
-    """target coarse grid side (the coarse cell is the smallest power-of-two block that fits)"""
+    cell: float = 2.0
+    """largest coarse cell side (m): the coarse cell is the largest power-of-two block of fine cells
+    (at most a tile) that fits. 2 m on the 1 m grids; with 4 m cells a wall corner's grown band can
+    split a coarse cell into parts that its node would join (a leak the robot cannot drive)"""
     sweeps: int = 8
     """Jacobi sweeps of the distance field per step"""
     lookahead: float = 6.0
@@ -157,7 +159,7 @@ class PlanConfig:
 
     def validate(self) -> "PlanConfig":
         need = checker(self, "PlanConfig.")
-        need(self.cells >= 4, "cells", ">= 4")
+        need(self.cell > 0, "cell", "> 0 (m)")
         need(self.sweeps >= 1, "sweeps", ">= 1")
         need(self.lookahead > 0, "lookahead", "> 0")
         need(self.los_margin >= 0, "los_margin", ">= 0")
@@ -227,7 +229,7 @@ def make_layout(shape: tuple[int, int], geo: Geometry, cfg: BeliefConfig, pcfg: 
     t = cfg.tile
     res = geo.resolution
     inflate = int(math.ceil(geo.robot_radius / res - 1e-9))
-    f = grid.coarse_factor(h, w, pcfg.cells, t) if pcfg is not None else 0
+    f = grid.coarse_factor(geo.resolution, pcfg.cell, t) if pcfg is not None else 0
     # Evidence lands within R + r + push + eps of the centre: rho cells from the robot's cell.
     rho = int(math.ceil((geo.max_range + geo.robot_radius) / res + 0.52)) + 1
     if pcfg is not None:
@@ -558,6 +560,7 @@ def field_metres(v: jax.Array, lay: Layout, res: float) -> jax.Array:
     return v.astype(jnp.float32) * (lay.f * res / grid.COARSE_STRAIGHT)
 
 
+_PROGRESS = 0.25  # m of route a waypoint must save over the robot's own position
 _RING_DIRS, _RING_RADII = 16, 3  # waypoint candidates around the robot: 16 directions x 3 radii
 _AROUND = ((0, 0),) + grid.COARSE_MOVES  # a coarse cell and its 8 neighbours
 
@@ -670,23 +673,49 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     hcw, wcw = core_a.shape[0] // f, core_a.shape[1] // f
     rep_i, rep_ok = _representatives(core_a, f)
     wo = win["origin"] + lay.apron  # global cell of core [0, 0]
-    # Belief path: greedy descent of the field from the robot's best neighbouring coarse cell.
+
+    def rep_point(cells):
+        """Points (m) of coarse cells [n, 2]: the representative point inside the window (where
+        the cell has a traversable fine cell), else the cell's centre; and whether it was the former."""
+        lc = cells - co
+        in_win = (lc[:, 0] >= 0) & (lc[:, 0] < hcw) & (lc[:, 1] >= 0) & (lc[:, 1] < wcw)
+        lcc = jnp.clip(lc, 0, jnp.array([hcw - 1, wcw - 1]))
+        bi = rep_i[lcc[:, 0], lcc[:, 1]]
+        rep_rc = lcc * f + jnp.stack([bi // f, bi % f], -1) + wo  # global fine cell
+        ok = in_win & rep_ok[lcc[:, 0], lcc[:, 1]]
+        return jnp.where(ok[:, None], (rep_rc[:, ::-1].astype(jnp.float32) + 0.5) * res,
+                         (cells[:, ::-1].astype(jnp.float32) + 0.5) * (res * f)), ok
+
+    def traversable(q):
+        """Whether point ``q``'s fine cell is traversable on the window's grown belief (outside it: True)."""
+        rcq = jnp.floor(q[::-1] / res).astype(jnp.int32) - wo
+        inside = (rcq[0] >= 0) & (rcq[0] < core_a.shape[0]) & (rcq[1] >= 0) & (rcq[1] < core_a.shape[1])
+        return ~inside | core_a[jnp.clip(rcq[0], 0, core_a.shape[0] - 1), jnp.clip(rcq[1], 0, core_a.shape[1] - 1)]
+
+    n_near = int(math.ceil(4.0 * f * math.sqrt(2.0))) + 2  # samples to a neighbour's point (< 2 f cells away)
+    code = _barrier(grid.neighbourhood_code(occ_a))  # the window's 3 x 3 blocks, once for every segment
+    # Belief path: greedy descent of the field from the robot's best neighbouring coarse cell, among
+    # those whose representative point the robot can drive to in a straight line on the grown belief:
+    # a coarse cell of f > 1 fine cells may hold a wall whose far side alone is traversable, and
+    # the robot (its centre within the grown band) is then on the near side of its own cell.
     hc, wc = lay.hc, lay.wc
     rc = coarse_cell(pos, lay, res)
     cand = jnp.clip(rc[None, :] + jnp.array(_AROUND, jnp.int32), 0, jnp.array([hc - 1, wc - 1]))
-    centre = (cand[:, ::-1].astype(jnp.float32) + 0.5) * (res * f)
-    val = v[cand[:, 0], cand[:, 1]].astype(jnp.float32) + jnp.linalg.norm(centre - pos, axis=-1) * (
+    rep9, ok9 = rep_point(cand)
+    def drivable(q):  # the segment pos -> q stays on traversable cells (beyond the robot's own cell)
+        t = jnp.linspace(0.0, 1.0, n_near)[:, None]
+        pts_ = pos[None, :] + t * (q - pos)[None, :]
+        near = jnp.linalg.norm(pts_ - pos[None, :], axis=-1) < res
+        return jnp.all(jax.vmap(traversable)(pts_) | near)
+
+    seen9 = ok9 & jax.vmap(drivable)(rep9)
+    val = v[cand[:, 0], cand[:, 1]].astype(jnp.float32) + jnp.linalg.norm(rep9 - pos, axis=-1) * (
         grid.COARSE_STRAIGHT / (f * res))
+    val = jnp.where(seen9 | ~jnp.any(seen9), val, jnp.inf)
     cur = jnp.sum(jnp.where((jnp.arange(9) == jnp.argmin(val))[:, None], cand, 0), axis=0)
     n_path = int(math.ceil(pcfg.lookahead / (f * res))) + 2
     path = _descend(v, bits, cur, n_path, lay)  # [n_path + 1, 2] coarse cells
-    lc = path - co
-    in_win = (lc[:, 0] >= 0) & (lc[:, 0] < hcw) & (lc[:, 1] >= 0) & (lc[:, 1] < wcw)
-    lcc = jnp.clip(lc, 0, jnp.array([hcw - 1, wcw - 1]))
-    bi = rep_i[lcc[:, 0], lcc[:, 1]]
-    rep_rc = lcc * f + jnp.stack([bi // f, bi % f], -1) + wo  # global fine cell
-    pts = jnp.where((in_win & rep_ok[lcc[:, 0], lcc[:, 1]])[:, None], (rep_rc[:, ::-1].astype(jnp.float32) + 0.5) * res,
-                    (path[:, ::-1].astype(jnp.float32) + 0.5) * (res * f))
+    pts, _ = rep_point(path)
     # Candidates in sight (on the belief, within the look-ahead, beyond reach): the path points, a
     # ring of points around the robot (when no path point is in sight, e.g. beside an obstacle face
     # whose far side the path crosses in unknown space) and the goal.
@@ -698,7 +727,6 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     is_goal = jnp.arange(n_c) == n_c - 1
     n_los = int(math.ceil(pcfg.lookahead / (0.5 * res))) + 2
     los_r = min(geo.robot_radius + pcfg.los_margin, res)  # segment_clear looks one cell around
-    code = _barrier(grid.neighbourhood_code(occ_a))  # the window's 3 x 3 blocks, once for every segment
     los = lambda q: grid.segment_clear_code(code, win["origin"], res, pos, q, los_r, n_los)
     ctg = lambda q: cost_to_go(v, bits, q, lay, res)
     dist = jnp.linalg.norm(cands - pos[None, :], axis=-1)
@@ -715,8 +743,17 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     ring_clear = ~jnp.stack(hit[1:], -1).reshape(-1)  # [dirs * radii], the order of ``ring``
     seg_clear = jax.vmap(los)(jnp.concatenate([pts, target[None, :]]))
     los_c = jnp.concatenate([seg_clear[:-1], ring_clear, seg_clear[-1:]])
-    ok = los_c & (dist <= pcfg.lookahead) & ((dist >= pcfg.reach) | is_goal)
+    # A candidate in the grown band of a wall is no waypoint (the robot's centre cannot be there),
+    # and its coarse cell's value may be that of the wall's far side.
+    trav_c = jax.vmap(traversable)(cands)
     ctg_c = jax.vmap(ctg)(cands)
+    # Progress: a waypoint's route is shorter than the robot's own (a coarse cell's point the robot
+    # has passed, e.g. its own cell's, would pull it back and forth).
+    ctg_r = jnp.min(jnp.where(seen9 | ~jnp.any(seen9), field_metres(v[cand[:, 0], cand[:, 1]], lay, res)
+                              + jnp.linalg.norm((cand[:, ::-1].astype(jnp.float32) + 0.5) * (res * f) - pos, axis=-1),
+                              jnp.inf))
+    ahead = ctg_c < ctg_r - _PROGRESS
+    ok = los_c & (dist <= pcfg.lookahead) & ((dist >= pcfg.reach) | is_goal) & (((trav_c & ahead)) | is_goal)
     cost = jnp.where(is_goal, 0.0, ctg_c) + dist
     n_pts = pts.shape[0]
     on_path = jnp.arange(n_c) < n_pts
@@ -728,7 +765,7 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     # None in sight: the first path point beyond reach (the rays keep the robot safe on the way,
     # and what they see reroutes the path).
     d_path = dist[:n_pts]
-    j0 = jnp.argmax((d_path >= pcfg.reach) | (jnp.arange(n_pts) == n_pts - 1))
+    j0 = jnp.argmax((d_path >= pcfg.reach) & (ahead[:n_pts] | (jnp.arange(n_pts) > 0)) | (jnp.arange(n_pts) == n_pts - 1))
     one0 = jnp.arange(n_pts) == j0
     pt0 = jnp.sum(jnp.where(one0[:, None], pts, 0.0), axis=0)
     found = jnp.any(ok)

@@ -428,12 +428,12 @@ COARSE_MOVES = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1,
 COARSE_COSTS = (COARSE_STRAIGHT,) * 4 + (COARSE_DIAG,) * 4
 
 
-def coarse_factor(h: int, w: int, cells: int = 64, tile: int = 8) -> int:
-    """Coarse cell size f (fine cells): the smallest power of two dividing ``tile`` with
-    ceil(max(h, w) / f) <= ``cells`` (``tile`` itself if none is). 250 x 250 -> 4 (64 x 64 coarse
-    cells of 4 m), 120 -> 2, 32 -> 1 (the coarse grid is the fine grid)."""
+def coarse_factor(resolution: float, cell: float = 2.0, tile: int = 8) -> int:
+    """Coarse cell size f (fine cells): the largest power of two dividing ``tile`` with
+    f · ``resolution`` <= ``cell`` metres (1 if none is). 1 m grids -> 2 (250 m maps: 125 x 125
+    coarse cells of 2 m), 2 m grids -> 1 (the coarse grid is the fine grid)."""
     f = 1
-    while f < tile and -(-max(h, w) // f) > cells:
+    while 2 * f <= tile and 2 * f * resolution <= cell + 1e-9:
         f *= 2
     return f
 

@@ -299,8 +299,8 @@ def test_memory_per_env_on_250m_maps():
     geo = bl.Geometry.of(params.replace(max_range=6.0))
     cfg, pcfg = bl.BeliefConfig(), bl.PlanConfig()
     lay = bl.make_layout((250, 250), geo, cfg, pcfg)
-    assert (lay.f, lay.hc, lay.wc) == (4, 64, 64)
+    assert (lay.f, lay.hc, lay.wc) == (2, 128, 128)  # 2 m coarse cells, padded to whole tiles
     b = bl.memory_bytes(jax.eval_shape(lambda: bl.init_belief(lay, cfg)))
     p = bl.memory_bytes(jax.eval_shape(lambda: bl.init_plan(lay, jnp.zeros(2))))
     print(f"\nbelief memory per env (250 x 250 map): occupancy {b / 1024:.1f} KiB, route {p / 1024:.1f} KiB")
-    assert b <= 140 * 1024 and p <= 24 * 1024
+    assert b <= 140 * 1024 and p <= 84 * 1024
