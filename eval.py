@@ -8,8 +8,10 @@ trained on, one row per env. Reports success/collision/timeout rates (percent, 9
 path length, SPL against the exact optimum L* (``jaxnav.optimal``; L8, the 8-connected grid
 optimum, beside it), steps and energy; writes report.md, eval.json and Fig. 5.2-style pictures
 (the optimal path in green, the greedy path in blue; ``--fig-runs M`` adds the shortest of M
-exploring runs, as the thesis selects) into ``<run>/eval/``. ``--json`` prints one JSON line on
-stdout (the progress lines go to stderr) for scripts.
+exploring runs, as the thesis selects) into ``<run>/eval/``. ``--animate K`` adds an animated
+GIF (``episodes.gif``; an MP4 beside it when ffmpeg is on PATH) of the greedy episodes on the first
+K held-out maps, recorded in one jitted rollout (``evaluation.record_heldout``) and drawn by
+``viewer.animate``. ``--json`` prints one JSON line on stdout (the progress lines go to stderr) for scripts.
 A missing, partial, corrupt (array checksums are verified) or incompatible checkpoint exits with
 status 2 and one line saying which and why; ``--fallback`` evaluates the latest earlier step that
 verifies instead. eval.json is strict JSON: a statistic without a value is null, with a note why.
@@ -57,6 +59,18 @@ class Args:
     """Fig. 5.2: also run M exploring episodes per figure map and draw the shortest successful one"""
     fig_temperature: Optional[float] = None
     """temperature (or epsilon) of those runs (default: the run's floor, temperature_min / epsilon_min)"""
+    animate: int = 0
+    """watch K episodes: an animated GIF (and an MP4 when ffmpeg is on PATH) of the greedy episodes on the
+    first K held-out maps of each env side by side, with the belief and waypoint beneath for belief
+    observations (0: none)"""
+    animate_stride: int = 0
+    """env steps per animation frame (0: about 100 frames over the longest of the K episodes)"""
+    animate_fps: float = 10.0
+    """animation frames per second"""
+
+
+MAX_ANIMATE = 8  # episodes side by side in one animation
+ANIMATE_FRAMES = 100  # frames of an animation with the automatic stride
 
 
 NOT_FAMILIES = ("small", "robotino", "mixed")  # ``--env all``: every built-in family but these other scales and the training mix
@@ -154,6 +168,13 @@ def _main(argv=None) -> int:
         return fail(f"--n-maps={args.n_maps}, --batch={args.batch}: allowed values are integers >= 1")
     if args.fig_runs < 0:
         return fail(f"--fig-runs={args.fig_runs}: allowed values are integers >= 0")
+    if not 0 <= args.animate <= min(MAX_ANIMATE, args.n_maps):
+        return fail(f"--animate={args.animate}: allowed values are integers 0..{min(MAX_ANIMATE, args.n_maps)} "
+                    f"(episodes side by side, at most {MAX_ANIMATE} and at most --n-maps)")
+    if args.animate_stride < 0:
+        return fail(f"--animate-stride={args.animate_stride}: allowed values are integers >= 0 (0: automatic)")
+    if not (math.isfinite(args.animate_fps) and args.animate_fps > 0):
+        return fail(f"--animate-fps={args.animate_fps}: allowed values are numbers > 0")
 
     import jax
 
@@ -213,7 +234,7 @@ def _main(argv=None) -> int:
         for name, p in scenarios:
             t0 = time.time()
             keys = evaluation.heldout_keys(args.seed, args.n_maps)
-            res, first = evaluation.evaluate_policy(env, p, policy, keys, args.batch, record=4)
+            res, first = evaluation.evaluate_policy(env, p, policy, keys, args.batch, record=max(4, args.animate))
             res["wall_time_s"] = time.time() - t0
             res["max_steps"] = int(p.max_steps)
             rows[name] = explain(res)
@@ -225,10 +246,29 @@ def _main(argv=None) -> int:
         report["envs"][e] = rows
         if k == 0:
             report.update(rows)  # the first env's rows also stay at the top level, as before --env
+    label = f"{run_dir.resolve().name}, {algo_name} step {step}"  # every figure's title names run, step and family
     try:
         files.write_json(out_dir / "eval.json", report)
-        fig_files = [draw_fig5_2(out_dir, e, lrn, params, first, algo_name, rs.params, args, k == 0)
+        fig_files = [draw_fig5_2(out_dir, e, lrn, params, first, algo_name, rs.params, args, k == 0, label)
                      for k, (e, lrn, params, first) in enumerate(figures)]
+        if args.animate:
+            for k, (e, lrn, params, first) in enumerate(figures):
+                t0 = time.time()
+                written, rec = write_animation(out_dir, e, lrn, params, first, rs.params, args, k == 0, label)
+                size = sum(os.path.getsize(f) for f in written)
+                frames = viewer.frame_count(rec["steps"], rec["stride"])
+                report["envs"][e]["animation"] = {"files": [Path(f).name for f in written], "episodes": args.animate,
+                                                  "steps": [int(x) for x in rec["steps"]], "stride": rec["stride"],
+                                                  "frames": frames, "bytes": size,
+                                                  "wall_time_s": round(time.time() - t0, 2),
+                                                  "record_s": rec["timing_s"]["record"],
+                                                  "render_s": rec["timing_s"]["render"]}
+                say(f"{e}: animated {args.animate} episodes, {frames} frames (stride {rec['stride']}), "
+                    f"{size / 1e6:.2f} MB in {time.time() - t0:.1f} s (recording {rec['timing_s']['record']:.1f} s "
+                    f"with its compile, drawing {rec['timing_s']['render']:.1f} s): "
+                    + ", ".join(str(out_dir / Path(f).name) for f in written))
+                fig_files += [Path(f).name for f in written if f.endswith(".gif")]
+            files.write_json(out_dir / "eval.json", report)
         write_report(out_dir / "report.md", report, fig_files)
     except OSError as e:
         return fail(f"cannot write the evaluation into {out_dir}: {e.strerror or e}")
@@ -252,10 +292,33 @@ def _slug(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name.replace("scene:", "scene_"))
 
 
-def draw_fig5_2(out_dir, env_name, lrn, params, first, algo_name, net_params, args, own: bool) -> str:
+def write_animation(out_dir, env_name, lrn, params, first, net_params, args, own: bool, label: str):
+    """``--animate K``: the greedy episodes on the first K held-out maps (the evaluated ones: same maps,
+    same rollout key) recorded in one jitted rollout and written by ``viewer.animate``; returns
+    (written paths, the recording)."""
+    import numpy as np
+
+    from jaxnav import evaluation, viewer
+
+    k = args.animate
+    stride = args.animate_stride or max(1, -(-int(np.max(first[2]["steps"][:k])) // ANIMATE_FRAMES))
+    keys = evaluation.heldout_keys(args.seed, args.n_maps)[:k]
+    t0 = time.time()
+    rec = evaluation.record_heldout(lrn.env, params, lrn.policy(net_params), keys, stride)
+    t1 = time.time()
+    name = "episodes.gif" if own else f"episodes_{_slug(env_name)}.gif"
+    written = viewer.animate(out_dir / name, rec, title=f"{label} on {env_name}: greedy episodes, held-out maps",
+                             titles=[f"{env_name}: held-out map {i}" for i in range(k)], fps=args.animate_fps)
+    rec["timing_s"] = {"record": round(t1 - t0, 2), "render": round(time.time() - t1, 2)}
+    return written, rec
+
+
+def draw_fig5_2(out_dir, env_name, lrn, params, first, algo_name, net_params, args, own: bool,
+                label: str | None = None) -> str:
     """Fig. 5.2 as the thesis draws it: on each of the first 4 held-out maps the optimal path
-    (green) beside the learner's greedy path (blue) and, with ``--fig-runs M``, the shortest
-    successful one of M exploring runs (orange: the thesis's "several runs, keep the shortest")."""
+    (green, solid) beside the learner's greedy path (dark blue, dashed) and, with ``--fig-runs M``,
+    the shortest successful one of M exploring runs (orange, dash-dot with dots: the thesis's
+    "several runs, keep the shortest"); titled with ``label`` (run and checkpoint step) and the family."""
     import jax
     import numpy as np
 
@@ -288,16 +351,17 @@ def draw_fig5_2(out_dir, env_name, lrn, params, first, algo_name, net_params, ar
         paths = []
         if len(opt):
             l_opt = float(np.sum(np.linalg.norm(np.diff(opt, axis=0), axis=-1)))
-            paths.append((opt, "tab:green", f"optimal L* {l_opt:.1f} m"))
-        paths.append((traj[i, :n], "tab:blue", f"greedy ({status}, {float(o4['path_length'][i]):.1f} m)"))
+            paths.append((opt, None, f"optimal L* {l_opt:.1f} m", viewer.OPTIMAL_STYLE))
+        paths.append((traj[i, :n], None, f"greedy ({status}, {float(o4['path_length'][i]):.1f} m)", viewer.GREEDY_STYLE))
         if best[i] is not None:
-            paths.append((best[i][1], "tab:orange", f"shortest of {args.fig_runs} runs ({best[i][0]:.1f} m)"))
+            paths.append((best[i][1], None, f"shortest of {args.fig_runs} runs ({best[i][0]:.1f} m)", viewer.RUNS_STYLE))
         elif args.fig_runs:
-            paths.append((traj[i, :1], "tab:orange", f"none of {args.fig_runs} runs succeeded"))
+            paths.append((traj[i, :1], None, f"none of {args.fig_runs} runs succeeded", viewer.RUNS_STYLE))
         panels.append({"m": m, "paths": paths, "title": f"{env_name}: held-out map {i}"})
     name = "fig5_2_paths.png" if own else f"fig5_2_paths_{_slug(env_name)}.png"
     viewer.render_grid_png(out_dir / name, panels, params.resolution,
-                           title=f"Fig. 5.2: {algo_name} on {env_name} (green: optimal, blue: greedy)")
+                           title=f"Fig. 5.2: {label or algo_name} on {env_name}\n"
+                                 f"(green solid: optimal, blue dashed: greedy)")
     return name
 
 
@@ -327,7 +391,7 @@ def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
               "successful episodes. SPL = success × L* / max(L, L*), L* the exact optimum of the disc robot at any "
               "heading to the goal's success disc (`jaxnav.optimal`, lower-bound model; out and back for the round "
               "trip); SPL vs L8 uses the 8-connected grid optimum between cell centres instead.", ""]
-    lines += [f"![paths]({f})" for f in fig_files] + [""]
+    lines += [f"![{'episodes' if f.endswith('.gif') else 'paths'}]({f})" for f in fig_files] + [""]
     Path(path).write_text("\n".join(lines))
 
 

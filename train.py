@@ -4,7 +4,8 @@ the mixed map families, issue 16); ``--preset reactive`` is the thesis's reactiv
 ``--algo NAME`` picks the learner (every entry of ``jaxnav.run.trainer.ALGOS``); its options are
 ``--NAME.FIELD`` (``python train.py --help`` lists them all with meanings and defaults).
 ``--backend mjx`` swaps the world backend for any learner.
-Writes ``runs/<run-name>/``: config.json, metrics.jsonl, Orbax checkpoints, Fig. 5.3/5.4 plots.
+Writes ``runs/<run-name>/``: config.json, metrics.jsonl, Orbax checkpoints, Fig. 5.3/5.4 plots;
+``--log tensorboard`` / ``--log wandb`` also send metrics.jsonl's scalars there (optional extras).
 ``--resume runs/<run-name>`` continues from the latest checkpoint; Ctrl-C saves one first.
 An existing ``--run-name`` is refused unless ``--resume`` or ``--overwrite`` is given; a run
 folder is locked while a process trains in it. Errors are one line ``error: ...``, exit status 2.
@@ -64,6 +65,9 @@ class Common:
     """multi-host: number of processes (with --distributed env)"""
     process_id: Optional[int] = None
     """multi-host: this process's id 0..num_processes-1 (with --distributed env)"""
+    log: Literal["none", "tensorboard", "wandb"] = "none"
+    """training curves beside metrics.jsonl (the same scalars): 'tensorboard' (RUN/tensorboard/; pip install -e
+    ".[log]") or 'wandb' (offline into RUN/wandb/ unless WANDB_MODE is set; pip install -e ".[wandb]")"""
 
 
 def _args_class():
@@ -135,8 +139,12 @@ def _main(argv=None) -> int:
         return fail("--fallback applies to --resume (a fresh run has no checkpoint to fall back from)")
     if args.run_name is not None and (args.run_name in ("", ".", "..") or Path(args.run_name).name != args.run_name):
         return fail(f"--run-name={args.run_name!r}: allowed values are folder names without '/' (not '.' or '..')")
-    from jaxnav.run import sharding
+    from jaxnav.run import loggers, sharding
 
+    try:
+        loggers.check(args.log)
+    except loggers.LoggerUnavailable as e:
+        return fail(str(e))
     try:
         sharding.initialize(args.distributed, args.coordinator, args.num_processes, args.process_id)
         n_dev = len(sharding.select_devices(args.devices))
@@ -168,7 +176,7 @@ def _main(argv=None) -> int:
         t0 = time.time()
         trainer.train(run_dir, args.algo, dataclasses.asdict(cfg), args.seed, chunk=args.chunk,
                       checkpoint_every=args.checkpoint_every, resume=args.resume is not None, progress=args.progress,
-                      devices=args.devices, overwrite=args.overwrite, fallback=args.fallback)
+                      devices=args.devices, overwrite=args.overwrite, fallback=args.fallback, log=args.log)
     except trainer.RunExists:
         return fail(f"run folder {run_dir} already exists: use --resume {run_dir} to continue it or --overwrite "
                     f"to replace it")

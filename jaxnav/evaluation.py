@@ -18,7 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav import belief as bl
 from jaxnav import grid, optimal
+from jaxnav.sensors import ray_offsets_deg
+from jaxnav.types import FREE, OBJECT, WALL
 
 HELDOUT_STREAM = 0x4E41565F  # "NAV_": training keys never fold this in
 
@@ -43,12 +46,13 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
     (``stochastic``: ``policy(obs, state, key)``, given a fresh key every step).
 
     Returns per-robot first-episode statistics and, for the first ``record`` robots, their
-    positions [record, max_steps + 1, 2] (frozen after the episode ends).
+    positions [record, max_steps + 1, 2]: the start, then the pose after each step (the last one
+    the episode's end pose, before the auto-reset), frozen after the episode ends.
     """
     n = obs.shape[0]
 
     def body(carry, k):
-        obs, state, fin, out = carry
+        obs, state, fin, out, last = carry
         if stochastic:
             k, k_act = jax.random.split(k)
             a = policy(obs, state, k_act)
@@ -60,18 +64,136 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
         out = {name: jnp.where(done, info[src], out[name]) for name, src in
                (("success", "success"), ("collision", "collision"), ("timeout", "timeout"),
                 ("path_length", "path_length"), ("energy", "energy"), ("steps", "steps"))}
-        pos = jnp.where((fin | done)[:, None], carry[1].pos, state2.pos)
+        # The pose after the step (before an auto-reset), frozen once the first episode has ended.
+        end = info["final_pos"] if "final_pos" in info else jnp.where(done[:, None], state.pos, state2.pos)
+        pos = jnp.where(fin[:record, None], last, end[:record])
         fin = fin | done
-        return (obs2, state2, fin, out), pos[:record]
+        return (obs2, state2, fin, out, pos), pos
 
     zero_f = jnp.zeros((n,), jnp.float32)
     zero_b = jnp.zeros((n,), bool)
     out0 = {"success": zero_b, "collision": zero_b, "timeout": zero_b, "path_length": zero_f, "energy": zero_f,
             "steps": jnp.zeros((n,), jnp.int32)}
-    (obs, state_end, fin, out), traj = jax.lax.scan(body, (obs, state, zero_b, out0), jax.random.split(key, max_steps))
+    (obs, state_end, fin, out, _), traj = jax.lax.scan(body, (obs, state, zero_b, out0, state.pos[:record]),
+                                                       jax.random.split(key, max_steps))
     traj = jnp.concatenate([state.pos[None, :record], traj], axis=0).transpose(1, 0, 2)
     out["finished"] = fin
     return out, traj
+
+
+def _rows_where(mask, a, b):
+    """Pytree ``where`` of a per-robot mask [N] over leaves [N, ...]."""
+    return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
+
+
+def perceived(obs: jax.Array, params) -> tuple[jax.Array, jax.Array]:
+    """The readings (m from the rim) [..., n] and hit labels int8 [..., n] in an observation (eq. 5.13
+    layout, and the guided one, which keeps it): WALL where the wall flag U_t is set, OBJECT for the
+    other in-range readings, FREE where the ray read R (nothing in range)."""
+    n = params.num_rays
+    d = obs[..., :n]
+    wall = obs[..., n + 2:2 * n + 2] > 0.5
+    lab = jnp.where(wall, WALL, jnp.where(d < 1.0, OBJECT, FREE)).astype(jnp.int8)
+    return d * params.max_range, lab
+
+
+def record_episodes(env, params, policy: Callable, obs, state, key, max_steps: int, stride: int = 1) -> dict:
+    """Record each robot's first episode under ``policy`` for ``viewer.animate`` (jittable; ``max_steps``
+    and ``stride`` static). The same steps and keys as ``rollout``: one ``lax.scan`` over chunks of
+    ``stride`` steps, each a ``lax.scan`` over its steps, so a belief snapshot costs one
+    ``belief.logodds_grid`` per chunk, not per step.
+
+    Returns arrays with the robot axis first; S = ``stride`` x ceil(max_steps / stride) steps (the
+    steps past ``max_steps`` repeat the last values: every first episode has ended by then):
+
+    - ``pos`` [N, S+1, 2], ``theta`` [N, S+1]: the start, then the pose after each step (before the
+      auto-reset), frozen after the first episode ends; ``prop`` int8 [N, S+1]: p_t (SS..FS);
+    - ``readings`` [N, S+1, n_rays] (m from the rim, as the robot read them) and ``labels`` int8
+      [N, S+1, n_rays] (``perceived``);
+    - belief envs (``belief.BeliefEnv``, ``guided.GuidedEnv``): ``belief`` int8 [N, S/stride + 1, H, W]
+      at steps 0, stride, 2 stride, ...: -1 free, 0 unknown, +1 occupied (the sign of the log-odds;
+      after the first episode, the belief before its last step); with a route belief also
+      ``waypoint`` [N, S+1, 2] (the same: the last one is the waypoint before the last step);
+    - first-episode outcomes [N]: ``success``, ``collision``, ``timeout``, ``steps``, ``path_length``.
+    """
+    if stride < 1:
+        raise ValueError(f"stride={stride}: allowed values are integers >= 1")
+    n = obs.shape[0]
+    chunks = -(-max_steps // stride)
+    keys = jax.random.split(key, max_steps)
+    if chunks * stride > max_steps:  # steps after every episode has ended: any keys
+        keys = jnp.concatenate([keys, jax.random.split(jax.random.fold_in(key, 1), chunks * stride - max_steps)])
+    keys = keys.reshape((chunks, stride) + keys.shape[1:])
+    is_belief = isinstance(env, bl.BeliefEnv)
+    planned = is_belief and state.plan is not None
+
+    def snapshot(rec_belief):
+        b, t = rec_belief
+        lay = env.layout(state.env.map.grid.shape[-2:])
+        lg = jax.vmap(lambda b1, t1: bl.logodds_grid(b1, t1, lay, env.cfg, env.ev))(b, t)
+        return jnp.sign(lg).astype(jnp.int8)
+
+    def record(o, st, pos, theta, prop):
+        d, lab = perceived(o, params)
+        rec = {"pos": pos, "theta": theta, "readings": d, "labels": lab, "prop": prop.astype(jnp.int8)}
+        if planned:
+            rec["waypoint"] = st.plan.waypoint
+        return rec
+
+    def step(carry, k):
+        obs, st, fin, out, last, frozen = carry
+        a = policy(obs, st)
+        obs2, st2, r, term, trunc, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            jax.random.split(k, n), st, a, params)
+        done = (term | trunc) & ~fin
+        out = {name: jnp.where(done, info[name], out[name]) for name in out}
+        rec = record(info["final_observation"], st2, info["final_pos"], info["final_theta"], info["prop"])
+        if planned:  # at the last step the state already holds the next episode's route
+            rec["waypoint"] = jnp.where(done[:, None], last["waypoint"], rec["waypoint"])
+        rec = _rows_where(fin, last, rec)
+        if is_belief:
+            frozen = _rows_where(fin | done, frozen, (st2.belief, st2.env.time))
+        return (obs2, st2, fin | done, out, rec, frozen), rec
+
+    def chunk(carry, ks):
+        carry, recs = jax.lax.scan(step, carry, ks)
+        return carry, (recs, snapshot(carry[5]) if is_belief else None)
+
+    zero_b = jnp.zeros((n,), bool)
+    out0 = {"success": zero_b, "collision": zero_b, "timeout": zero_b,
+            "path_length": jnp.zeros((n,), jnp.float32), "steps": jnp.zeros((n,), jnp.int32)}
+    rec0 = record(obs, state, state.pos, state.theta, state.prop)
+    frozen0 = (state.belief, state.env.time) if is_belief else None
+    carry, (recs, snaps) = jax.lax.scan(chunk, (obs, state, zero_b, out0, rec0, frozen0), keys)
+    out = carry[3]
+    # [chunks, stride, N, ...] -> [N, S + 1, ...] with the start first
+    for name, x in recs.items():
+        x = jnp.concatenate([rec0[name][None], x.reshape((chunks * stride,) + x.shape[2:])], axis=0)
+        out[name] = jnp.moveaxis(x, 0, 1)
+    if is_belief:
+        out["belief"] = jnp.moveaxis(jnp.concatenate([snapshot(frozen0)[None], snaps], axis=0), 0, 1)
+    return out
+
+
+def record_heldout(env, params, policy: Callable, keys: jax.Array, stride: int = 1) -> dict:
+    """``record_episodes`` of ``policy`` on the held-out maps of ``keys`` (one jitted call; reset and
+    rollout key as in ``evaluate_policy``, so a deterministic env and policy give its episodes),
+    as numpy arrays plus what ``viewer.animate`` draws them with: ``maps`` (the batched ``Map``),
+    ``stride``, ``max_steps``, ``ray_offsets_deg``, ``resolution`` and the robot's ``radius`` and
+    ``max_range``."""
+    def run(k):
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(k, params)
+        rec = record_episodes(env, params, policy, obs, state, jax.random.fold_in(k[0], 1), int(params.max_steps),
+                              stride)
+        return rec, state.map
+
+    rec, maps = jax.jit(run)(keys)
+    rec = jax.tree.map(np.asarray, rec)
+    rec.update(maps=jax.tree.map(np.asarray, maps), stride=int(stride), max_steps=int(params.max_steps),
+               ray_offsets_deg=ray_offsets_deg(params.num_rays, params.ray_fov_deg),
+               radius=float(params.robot_radius), max_range=float(params.max_range),
+               resolution=float(params.resolution))
+    return rec
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -131,12 +253,15 @@ def summarize(out: dict, l_opt, l8=None) -> dict:
     return res
 
 
-def evaluate_policy(env, params, policy: Callable, keys: jax.Array, batch: int = 1000, record: int = 0):
+def evaluate_policy(env, params, policy: Callable, keys: jax.Array, batch: int = 1000, record: int = 0,
+                    spl: bool = True):
     """One episode of ``policy`` on each held-out map of ``keys``, in jitted batches of ``batch`` maps.
 
     Returns ``(summary, first)``: ``summarize`` of all episodes (SPL against L*, ``optimal_lengths``,
     and against L8, both doubled for a round trip) and, for the first ``record`` maps of the first
     batch, ``(maps, positions [record, max_steps + 1, 2], per-episode outputs)`` for figures.
+    ``spl=False`` skips L* (NaN: no SPL against it; SPL against L8 stays), for maps where the exact
+    visibility graph is too slow on the host (clutter-250: ~3,600 nodes x 900 boxes, ~80 s a map).
     """
     def run(k):
         obs, state = jax.vmap(env.reset, in_axes=(0, None))(k, params)
@@ -153,7 +278,7 @@ def evaluate_policy(env, params, policy: Callable, keys: jax.Array, batch: int =
         o = jax.tree.map(np.asarray, o)
         outs.append(o)
         l8s.append(np.asarray(l8))
-        lopts.append(optimal_lengths(maps, params))
+        lopts.append(optimal_lengths(maps, params) if spl else np.full((keys[i:i + batch].shape[0],), np.nan))
         if first is None:
             first = (jax.tree.map(lambda x: np.asarray(x[:record]), maps), np.asarray(traj),
                      {k: v[:record] for k, v in o.items()})

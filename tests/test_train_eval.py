@@ -84,6 +84,30 @@ def test_eval_py_env_errors(trained_run, tmp_path):
     assert p.returncode == 2 and str(bad) in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
+def test_eval_py_animate(trained_run, tmp_path, capsys, monkeypatch):
+    """``eval.py --animate K`` (through its main(), in process): a GIF of K held-out episodes with
+    ceil(longest episode / stride) + 1 frames that Pillow opens; bad values name the flag."""
+    import importlib.util
+
+    from PIL import Image
+
+    spec = importlib.util.spec_from_file_location("eval_script", ROOT / "eval.py")
+    ev = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "eval_script", ev)  # its dataclasses look their module up
+    spec.loader.exec_module(ev)
+    out = tmp_path / "ev"
+    assert ev.main([str(trained_run), "--n-maps", "2", "--batch", "2", "--no-round-trip", "--animate", "2",
+                    "--animate-stride", "10", "--out", str(out)]) == 0
+    anim = json.loads((out / "eval.json").read_text())["envs"]["small"]["animation"]
+    assert anim["files"] == ["episodes.gif"] and anim["stride"] == 10 and len(anim["steps"]) == 2
+    with Image.open(out / "episodes.gif") as im:
+        assert im.n_frames == anim["frames"] == -(-max(anim["steps"]) // 10) + 1
+    assert "![episodes](episodes.gif)" in (out / "report.md").read_text()
+    capsys.readouterr()
+    assert ev.main([str(trained_run), "--n-maps", "2", "--animate", "3"]) == 2
+    assert "--animate=3: allowed values are integers 0..2" in capsys.readouterr().err
+
+
 def test_eval_py_missing_checkpoint(tmp_path):
     p = run(["eval.py", str(tmp_path / "nope")])
     assert p.returncode == 2 and "missing checkpoint" in p.stderr

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.learners.common import chunk_plan
-from jaxnav.run import checkpoint, files, sharding
+from jaxnav.run import checkpoint, files, loggers, sharding
 from jaxnav.run.build import ALGOS, make_learner
 
 
@@ -202,8 +202,12 @@ def _set_aside(ckpt_dir: Path, run_dir: Path, steps: list[int]) -> None:
 
 def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, checkpoint_every: int = 4,
           resume: bool = False, progress: bool = True, stop_after: int | None = None, plots: bool = True,
-          devices="all", overwrite: bool = False, fallback: bool = False):
+          devices="all", overwrite: bool = False, fallback: bool = False, log: str = "none"):
     """Train into ``run_dir``; returns (final runner state, learner).
+
+    ``log``: ``"none"``, ``"tensorboard"`` or ``"wandb"``: every metrics row also goes to that logger
+    (``jaxnav.run.loggers``; checked before anything is written: a missing package raises
+    ``loggers.LoggerUnavailable`` naming the extra to install).
 
     ``devices``: ``"all"`` or a count; with more than one the robot batch is sharded over a mesh
     of them (``jaxnav/run/sharding.py``); only process 0 writes config, metrics and plots.
@@ -218,6 +222,7 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
 
     ``stop_after`` (update steps) ends the run early as an interruption would (for tests).
     """
+    loggers.check(log)
     run_dir = Path(run_dir)
     ckpt_dir = run_dir / "checkpoints"
     metrics_path = run_dir / "metrics.jsonl"
@@ -230,7 +235,7 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
     lock, created = _take_run_folder(run_dir, resume, overwrite) if primary else (None, False)
     try:
         return _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, chunk, checkpoint_every,
-                             resume, progress, stop_after, plots, devices, fallback, primary)
+                             resume, progress, stop_after, plots, devices, fallback, primary, log)
     finally:
         if lock is not None:
             lock.release()
@@ -239,7 +244,7 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
 
 
 def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, chunk, checkpoint_every, resume,
-                  progress, stop_after, plots, devices, fallback, primary):
+                  progress, stop_after, plots, devices, fallback, primary, log="none"):
     layout = Layout(algo, devices)
     meta_base = {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed, "n_devices": layout.n}
     run_fn, refresh_fn = layout.run, layout.refresh
@@ -262,6 +267,7 @@ def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, c
         start, wall0 = 0, 0.0
         if metrics_path.exists() and primary:
             metrics_path.unlink()
+    logger = loggers.make(log if primary else "none", run_dir, meta_base, start if resume else None)
     mngr = checkpoint.manager(ckpt_dir)
     end = cfg.num_updates if stop_after is None else min(cfg.num_updates, stop_after)
     plan = chunk_plan(cfg, start, end - start, chunk)
@@ -297,6 +303,7 @@ def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, c
                                      wall0 + time.time() - t_start, cfg.n_envs, dt)
                     if primary:
                         files.append_metrics(metrics_path, row)
+                        logger.log(row)
                     if "loss_note" in row:  # checked on the host, after the chunk: keep the last good state
                         last = (f"the last good checkpoint is step {saved} in {ckpt_dir}" if saved is not None
                                 else "no checkpoint was saved before it")
@@ -326,6 +333,7 @@ def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, c
         if bar is not None:
             bar.close()
         mngr.close()
+        logger.close()
     if plots and primary:
         write_training_plots(run_dir)
     return rs, algo
@@ -343,15 +351,18 @@ def write_training_plots(run_dir) -> list[Path]:
     per50 = np.array([50.0 * r["successes"] / r["episodes"] for r in rows])
     ret = np.array([r["mean_return"] for r in rows])
     explore = np.array([r["explore"] for r in rows])
-    cfg = files.read_json(run_dir / "config.json", "run config")["config"]
+    saved = files.read_json(run_dir / "config.json", "run config")
+    cfg = saved["config"]
     name = "temperature T" if cfg.get("exploration", "boltzmann") == "boltzmann" else "epsilon"
+    # Every figure names the run, its step and the map family.
+    label = f"{run_dir.resolve().name}, {saved.get('algo', '?')} update {rows[-1]['update']}, {cfg.get('env', '?')}"
     out = [
         viewer.plot_curves_png(run_dir / "fig5_3_successes_per_50_episodes.png", episodes,
                                {"successful episodes per 50": per50}, "episodes (all robots)",
-                               "successful episodes per 50", title="Fig. 5.3: effective learning episodes"),
+                               "successful episodes per 50", title=f"Fig. 5.3: effective learning episodes\n{label}"),
         viewer.plot_curves_png(run_dir / "fig5_4_reward_and_exploration.png", episodes,
                                {"mean episode return": ret}, "episodes (all robots)", "return",
-                               title="Fig. 5.4: reward and exploration per episode", twin={name: explore},
+                               title=f"Fig. 5.4: reward and exploration per episode\n{label}", twin={name: explore},
                                twin_label=name),
     ]
     return [Path(p) for p in out]
