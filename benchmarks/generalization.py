@@ -51,6 +51,9 @@ def parse_args(argv=None):
     p.add_argument("--methods", nargs="+", default=["learner", "belief_planner", "thermal", "value_iteration"])
     p.add_argument("--maps", type=int, default=100, help="held-out maps per family")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-spl", nargs="*", default=["clutter-250"],
+                   help="families whose exact optimum L* is skipped (SPL column empty; SPL against L8 kept): "
+                        "clutter-250's visibility graph takes ~80 s a map on the host")
     common.add_output_args(p, "generalization", "smoke test: small profile, 2 maps, no files unless --save")
     return p.parse_args(argv)
 
@@ -78,6 +81,7 @@ def main(argv=None):
     for fam in args.families:
         env, params = jaxnav.make(fam)
         keys = evaluation.heldout_keys(args.seed, args.maps)
+        spl = fam not in args.no_spl
         todo = [(m, None) for m in args.methods if m != "learner"]
         if "learner" in args.methods:
             todo = [("learner", lv) for lv in learners] + todo
@@ -87,39 +91,41 @@ def main(argv=None):
                 meta, net, variant = lv
                 cfg = dict(meta["config"], env=fam, **parse_variant(variant))
                 algo = make_learner(meta["algo"], cfg)
-                res, _ = evaluation.evaluate_policy(algo.env, algo.env_params, algo.policy(net), keys, args.maps)
+                res, _ = evaluation.evaluate_policy(algo.env, algo.env_params, algo.policy(net), keys, args.maps, spl=spl)
                 obs = cfg.get("obs", "reactive")
                 name = f"{meta['algo']} {obs} (trained on {meta['config']['env']})" + (f" [{variant}]" if variant else "")
             elif method == "belief_planner":
                 benv = belief.BeliefEnv(env, params=params)
-                res, _ = evaluation.evaluate_policy(benv, params, belief_planner.make_policy(benv, params), keys, args.maps)
+                res, _ = evaluation.evaluate_policy(benv, params, belief_planner.make_policy(benv, params), keys, args.maps,
+                                                 spl=spl)
                 name = method
             elif method == "thermal":
-                res, _ = evaluation.evaluate_policy(env, params, reactive.make_policy(params), keys, args.maps)
+                res, _ = evaluation.evaluate_policy(env, params, reactive.make_policy(params), keys, args.maps, spl=spl)
                 name = method
             elif method == "value_iteration":
                 planner = VIPlanner(env, params)
                 pol = lambda obs, st: planner.policy(planner.plan(st.map))(obs, st)
-                res, _ = evaluation.evaluate_policy(env, params, pol, keys, args.maps)
+                res, _ = evaluation.evaluate_policy(env, params, pol, keys, args.maps, spl=spl)
                 name = "value_iteration (sees the map)"
             else:
                 raise ValueError(f"--methods {method!r}: allowed values are learner, belief_planner, thermal, value_iteration")
             ratio = (res["path_length_successful"]["mean"] / res["optimal_length"]["mean"]
-                     if res["success"]["count"] else float("nan"))
+                     if res["success"]["count"] and spl else float("nan"))
             row = {"family": fam, "method": name, "maps": args.maps, "max_steps": int(params.max_steps),
                    "success": res["success"]["rate"], "success_ci95": res["success"]["ci95"],
-                   "collision": res["collision"]["rate"], "timeout": res["timeout"]["rate"], "spl": res["spl"]["mean"],
+                   "collision": res["collision"]["rate"], "timeout": res["timeout"]["rate"],
+                   "spl": res["spl"]["mean"] if spl else float("nan"), "spl_l8": res["spl_l8"]["mean"],
                    "path_over_optimum": ratio, "shorter_than_optimum": res["shorter_than_optimum"],
                    "wall_s": round(time.time() - t0, 1)}
             rows.append(row)
             print(f"{fam:12s} {name:40s} success {100 * row['success']:5.1f}%  collision {100 * row['collision']:5.1f}%  "
                   f"SPL {row['spl']:.3f}  ({row['wall_s']} s)", flush=True)
-    lines = ["| family | method | success | collision | timeout | SPL | path / L* | paths < L* |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| family | max_steps | method | success | collision | timeout | SPL | SPL (L8) | path / L* | paths < L* |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lo, hi = r["success_ci95"]
-        lines.append(f"| {r['family']} | {r['method']} | {100 * r['success']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] | "
-                     f"{100 * r['collision']:.1f}% | {100 * r['timeout']:.1f}% | {r['spl']:.3f} | "
+        lines.append(f"| {r['family']} | {r['max_steps']} | {r['method']} | {100 * r['success']:.1f}% [{100 * lo:.1f}, "
+                     f"{100 * hi:.1f}] | {100 * r['collision']:.1f}% | {100 * r['timeout']:.1f}% | {r['spl']:.3f} | {r['spl_l8']:.3f} | "
                      f"{r['path_over_optimum']:.2f} | {r['shorter_than_optimum']} |")
     table = "\n".join(lines)
     print(table)

@@ -72,17 +72,23 @@ class SteerConfig:
 
 
 _NEAR = jnp.array([(a, b) for a in range(-2, 3) for b in range(-2, 3)], jnp.int32)  # [25, 2]
+_NEAR7 = jnp.array([(a, b) for a in range(-3, 4) for b in range(-3, 4)], jnp.int32)  # [49, 2]
 
 
 def belief_blocked(benv: bl.BeliefEnv, state, a: jax.Array, b: jax.Array, radius: float) -> jax.Array:
     """Whether the disc of ``radius`` swept along a -> b (a step of at most one cell) touches a cell the
-    belief holds occupied: the exact swept-disc test (``geometry.swept_disc_boxes``) against the
-    5 x 5 cells around the step's midpoint."""
+    belief holds occupied, or a never-observed cell beside one (a wall's unseen end: nine rays 40 deg
+    apart pass beside a wall's end face, and walls go on): the exact swept-disc test
+    (``geometry.swept_disc_boxes``) against the 5 x 5 cells around the step's midpoint."""
     lay = benv.layout(state.env.map.shape)
     res = benv.geo.resolution
     mid = 0.5 * (a + b)
-    c = jnp.floor(mid[::-1] / res).astype(jnp.int32)[None, :] + _NEAR  # [25, 2] (row, col)
-    occ = bl.logodds_at(state.belief, c, state.env.time, lay, benv.cfg, benv.ev) > 0
+    c7 = jnp.floor(mid[::-1] / res).astype(jnp.int32)[None, :] + _NEAR7  # [49, 2] (row, col)
+    l7 = bl.logodds_at(state.belief, c7, state.env.time, lay, benv.cfg, benv.ev).reshape(7, 7)
+    o7 = l7 > 0
+    nb = o7[:-2, :-2] | o7[:-2, 1:-1] | o7[:-2, 2:] | o7[1:-1, :-2] | o7[1:-1, 2:] | o7[2:, :-2] | o7[2:, 1:-1] | o7[2:, 2:]
+    occ = (o7[1:-1, 1:-1] | ((l7[1:-1, 1:-1] == benv.ev.prior) & nb)).reshape(-1)
+    c = c7.reshape(7, 7, 2)[1:-1, 1:-1].reshape(-1, 2)
     lo = c[:, ::-1].astype(jnp.float32) * res
     boxes = jnp.concatenate([lo, lo + res], axis=1).T  # [4, 25]
     hit, _ = geometry.swept_disc_boxes(a, b, boxes, occ, radius)

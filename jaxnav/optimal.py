@@ -126,7 +126,10 @@ def _graph(pts: jax.Array, keep: jax.Array, m, goal: jax.Array, rho: float, d_wi
     from the start [N], predecessor [N], goal term [N], end point on the disc [N, 2])."""
     frames = _frames(m.boxes, rho, model, EPS)
     n = pts.shape[0]
-    free = jax.vmap(lambda a: jax.vmap(lambda b: segment_free(a, b, frames, m.box_valid))(pts))(pts)  # [N, N]
+    # [N, N], in rows of ~_WORK segment-box tests (one clutter-250 map: N ~ 3,600 nodes, K ~ 900 boxes)
+    row = lambda a: jax.vmap(lambda b: segment_free(a, b, frames, m.box_valid))(pts)
+    rows = max(1, _WORK // max(n * int(m.boxes.shape[-1]), 1))
+    free = jax.vmap(row)(pts) if rows >= n else jax.lax.map(row, pts, batch_size=rows)
     dist_pp = jnp.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
     w = jnp.where(free & keep[:, None] & keep[None, :], dist_pp, _INF)
     to_g = goal[None, :] - pts

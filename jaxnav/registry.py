@@ -55,34 +55,35 @@ def _robotino():
 
 
 # Map families of issue 16 (docs/DESIGN.md "Map families"): 120 m training instances and 250 m
-# evaluation instances. max_steps >= 1.5 x 1.1 x the 99.9th percentile of L8 (8-connected shortest
-# path, grid.shortest_path_length, robot radius 0.5 m) over 1000 maps (keys split from key 0),
-# rounded up to a multiple of 50; the x 1.1 allows for the heading-constrained robot. Measured by
-# ``python -m benchmarks.family_stats 1000`` (the same maps on CPU and GPU). The 250 m rooms and
-# serpentine skip the flood fill (connected by construction; L8 was finite on all 1000 maps).
+# evaluation instances. max_steps >= 1.5 x the belief planner's 99.9th-percentile path (steps of its
+# successful episodes, ``python -m benchmarks.family_stats --planner belief``; the 1.5 x p99.9 bounds
+# are in benchmarks/results/belief_path_stats_*.md) and >= 1.65 x the 99.9th percentile of L8
+# (8-connected shortest path, robot radius 0.5 m, ``python -m benchmarks.family_stats 1000``), rounded
+# up to a multiple of 50. The 250 m rooms and serpentine skip the flood fill (connected by
+# construction; L8 was finite on all 1000 maps).
 def _rooms():
     """Rooms of a 5-level BSP (32 rooms), 4-6 m doors. L8: mean 153.8 m, p99.9 365.4 m, max 401.2 m;
-    1.65 x p99.9 = 603."""
-    return Rooms(), THESIS.replace(max_steps=650), 0
+    1.65 x p99.9 = 603. Belief planner (32 maps): max 806 steps."""
+    return Rooms(), THESIS.replace(max_steps=1400), 0
 
 
 def _rooms_250():
     """Rooms of a 7-level BSP (128 rooms: the 120 m room sizes), 4-6 m doors. L8: mean 383.0 m,
-    p99.9 860.1 m, max 894.9 m; 1.65 x p99.9 = 1419."""
-    return Rooms(width=250, height=250, depth=7, check=False), THESIS.replace(max_steps=1450), 0
+    p99.9 860.1 m, max 894.9 m; 1.65 x p99.9 = 1419. Belief planner (16 maps): max 2388 steps."""
+    return Rooms(width=250, height=250, depth=7, check=False), THESIS.replace(max_steps=4500), 0
 
 
 def _traps():
     """1-3 U/C traps across the start-goal line, 3-8 objects. L8: mean 88.7 m, p99.9 102.6 m,
-    max 102.7 m; 1.65 x p99.9 = 169."""
-    return Traps(), THESIS.replace(max_steps=200), 0
+    max 102.7 m; 1.65 x p99.9 = 169. Belief planner (32 maps): max 190 steps."""
+    return Traps(), THESIS.replace(max_steps=300), 0
 
 
 def _traps_250():
     """2-5 U/C traps across the start-goal line, 6-16 objects. L8: mean 177.1 m, p99.9 202.5 m,
-    max 204.5 m; 1.65 x p99.9 = 334."""
+    max 204.5 m; 1.65 x p99.9 = 334. Belief planner (16 maps): max 310 steps."""
     gen = Traps(width=250, height=250, n_min=2, n_max=5, n_objects_min=6, n_objects_max=16)
-    return gen, THESIS.replace(max_steps=350), 0
+    return gen, THESIS.replace(max_steps=600), 0
 
 
 def _serpentine():
@@ -93,9 +94,9 @@ def _serpentine():
 
 def _serpentine_250():
     """12-20 parallel halls (the 120 m hall widths). L8: mean 3341.2 m, p99.9 4715.4 m,
-    max 4932.3 m; 1.65 x p99.9 = 7780."""
+    max 4932.3 m; 1.65 x p99.9 = 7780. Belief planner (16 maps): max 5596 steps."""
     gen = Serpentine(width=250, height=250, n_min=12, n_max=20, check=False)
-    return gen, THESIS.replace(max_steps=7800), 0
+    return gen, THESIS.replace(max_steps=10000), 0
 
 
 def _clutter():

@@ -236,3 +236,25 @@ def test_train_py_defaults_are_the_guided_generalist_and_eval_py_applies_them(tm
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout.strip().splitlines()[-1])["envs"]["scene:scenes/tiny.txt"]
     assert abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
+
+
+def test_shield_treats_a_never_observed_cell_beside_an_occupied_one_as_occupied():
+    """guided.belief_blocked on a hand-made belief: occupied cell (10, 10), its east neighbour
+    (10, 11) never observed, its west neighbour (10, 9) observed free, and an unknown cell (10, 14)
+    with no occupied neighbour. A disc of radius 0.55 m ending 0.64 m from cell (10, 10)'s box and
+    0.4 m from its neighbour's is blocked only on the unknown side."""
+    from jaxnav.guided import belief_blocked
+
+    genv, env, params = genv_of()
+    _, s = genv.reset_episode(jax.random.PRNGKey(0), l_map(), helpers.no_discs(), jnp.float32(0.0), params)
+    b, a = s.belief, genv.layout(s.env.map.shape).apron
+    static = jnp.full_like(b.static, -40).at[10 + a, 10 + a].set(80).at[10 + a, 11 + a].set(0)
+    static = static.at[10 + a, 14 + a].set(0)
+    tile_ep = jnp.full_like(b.tile_ep, b.episode)
+    s = s.replace(belief=b.replace(static=static, objects=jnp.zeros_like(b.objects), tile_ep=tile_ep))
+    blocked = lambda p, q: bool(belief_blocked(genv, s, jnp.array(p), jnp.array(q), 0.55))
+    assert blocked((11.5, 9.0), (11.5, 9.6))       # touches the unknown cell beside the occupied one
+    assert not blocked((9.5, 9.0), (9.5, 9.6))     # the mirror image: the neighbour was seen free
+    assert blocked((10.5, 9.0), (10.5, 9.6))       # the occupied cell itself
+    assert not blocked((14.5, 9.0), (14.5, 9.6))   # unknown, but nothing occupied beside it
+    assert not blocked((11.5, 8.0), (11.5, 8.8))   # 1.2 m below: clear of everything
