@@ -65,11 +65,11 @@ def belief_paths(args):
     import jaxnav
     from jaxnav import belief, evaluation
     from jaxnav.planners import belief_planner
-    from jaxnav.registry import PROFILES
-
     if args.quick:
         args.maps, args.profiles, args.cap = 4, ["traps"], 1.0
-    names = args.profiles or [k for k in PROFILES if k.split("-")[0] in ("rooms", "traps", "serpentine", "clutter")]
+    from benchmarks.generalization import FAMILIES
+
+    names = args.profiles or list(FAMILIES)  # every family the generalization benchmark evaluates
     rows = []
     for name in names:
         env, params = jaxnav.make(name)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -70,6 +70,17 @@ for s in "${steps[@]}"; do
       if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*issue16* "$OUT/results/" 2>/dev/null
         cp "$R16"/eval_rooms/*.png "$OUT/results/" 2>/dev/null; cp "$R16"/generalist/metrics.jsonl "$OUT/results/generalist_metrics.jsonl"
         cp "$R16"/generalist/config.json "$OUT/results/generalist_config.json"; fi ;;
+    issue16b)  # this round's belief route: the generalist retrained (8,192 robots x 3,000 updates), the
+      # belief planner's path statistics behind every family's max_steps (1,000 maps, episodes of up to
+      # 2 x max_steps), and the generalist and the belief planner on every family (200 maps)
+      R16=${RUNS16:-/tmp/runs16b}
+      run 200 python3 train.py --runs-dir "$R16" --run-name generalist --overwrite --no-progress \
+        --nnql.n-envs 8192 --nnql.num-updates 3000 --chunk 500
+      run 330 python3 -m benchmarks.family_stats --planner belief --maps 1000 --cap 2 --batch 1000 --save
+      run 600 python3 -m benchmarks.generalization --run "$R16/generalist" --methods learner belief_planner \
+        --maps ${MAPS16:-200} --name generalization_issue16b
+      if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*belief_path_stats* \
+        benchmarks/results/*issue16b* "$OUT/results/" 2>/dev/null; fi ;;
     *) echo "unknown step $s" ;;
   esac
 done
