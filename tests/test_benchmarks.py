@@ -30,6 +30,7 @@ SMOKE = {
     "env_throughput": ["--quick", "--profile", "small", "--raycast", "boxes"],
     "dp_throughput": ["--quick", "--profile", "small", "--planner-maps", "4", "--slip-batch", "1"],
     "mjx_throughput": ["--quick"],
+    "localization": ["--quick", "--rules", "qmdp", "--filters"],
     "compare_ch6": ["--maps", "4", "--batch", "4", "--timing-maps", "2", "--methods", "value_iteration", "thermal",
                     "--scenarios", "static", "--no-save"],
 }

@@ -1,0 +1,415 @@
+"""The pose POMDP of jaxnav.localization (issue 17) against independent references.
+
+- T: every row sums to 1, and each action's stencil matches a Monte Carlo of the env's own
+  ``world.motion`` (poses uniform in a cell and a heading bin, binned after the move).
+- Z: the noise-free readings of every state equal a float64 NumPy raycast (test_geometry's
+  ``ref_cast``, every occupied cell as a square); the reading density integrates to 1.
+- Eq. 4.20: the jitted, vmapped histogram filter equals a brute-force NumPy enumeration (dense T
+  built state by state from the stencil and the blocked-move rule, Z from the float64 raycast and a
+  float64 reading model) on 3×3 maps with 4 headings, to 1e-6, and sums to 1 after every step.
+- Eq. 4.22: Pr(o | f, a) sums to 1 over a discretized o (3 bins per ray: all 3^9 vectors).
+- Noise off, lattice moves, an asymmetric map: the belief collapses onto the true state.
+- The particle filter agrees with the histogram filter (total variation after binning).
+"""
+from __future__ import annotations
+
+import functools
+import math
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from helpers import map_from_grid, no_discs as _no_discs
+from jaxnav import sensors, world
+from jaxnav.localization import (LocalizationConfig, Localizer, motion_stencil, systematic_resample,
+                                 total_variation)
+from jaxnav.planners.qmdp import QMDPConfig, qmdp_action, q_table
+from jaxnav.types import NUM_ACTIONS, EnvParams
+from test_geometry import ref_cast
+
+NOISY = EnvParams(max_range=6.0, heading_noise=0.15, step_noise=0.1, sensor_noise=0.03, sensor_dropout=0.05)
+GRIDS_3X3 = [np.array([[0, 0, 1], [0, 0, 0], [0, 0, 0]], np.int8),
+             np.array([[0, 0, 0], [0, 2, 0], [0, 0, 1]], np.int8)]
+
+
+def stack(trees):
+    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
+
+
+# The env's own sensor and motion, jitted once for every test (eager calls cost seconds at -O0).
+_sense = jax.jit(lambda key, pos, theta, m, params: sensors.sense(key, pos, theta, m, _no_discs(), params)[0])
+_motion = jax.jit(lambda key, pos, theta, a, params: world.motion(key, pos, theta, a, params)[:2])
+
+
+# --------------------------------------------------------------------------------------------
+# NumPy references (float64)
+# --------------------------------------------------------------------------------------------
+def ref_reading_prob(z, e, rm):
+    """p(z | e) of one reading, float64: the module docstring's mixture, written out again."""
+    phi = lambda x: 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))
+    pg = 1.0 - rm.p_dropout - rm.p_outlier
+    lo, hi = rm.min_range, rm.max_range
+    if z >= hi * (1 - 1e-6):
+        return rm.p_dropout + pg * (1.0 - phi((hi - e) / rm.sigma))
+    if z <= lo + 1e-6 * hi:
+        return pg * phi((lo - e) / rm.sigma)
+    return pg * math.exp(-0.5 * ((z - e) / rm.sigma) ** 2) / (rm.sigma * math.sqrt(2 * math.pi)) + rm.p_outlier / (hi - lo)
+
+
+def ref_states(free, n):
+    return [(k, r, c) for k in range(n) for r in range(free.shape[0]) for c in range(free.shape[1]) if free[r, c]]
+
+
+def ref_transition(stencil, free, a):
+    """Dense T(s, a, s') [S, S], state by state: stencil weights, blocked moves stay in their cell."""
+    n, d = stencil.n_headings, stencil.d
+    h, w = free.shape
+    states = ref_states(free, n)
+    index = {s: i for i, s in enumerate(states)}
+    t = np.zeros((len(states), len(states)))
+    for (k, r, c), i in index.items():
+        for jj in range(stencil.w_source.shape[2]):
+            k2 = (k + stencil.j_min[a] + jj) % n
+            for dr in range(-d, d + 1):
+                for dc in range(-d, d + 1):
+                    wgt = stencil.w_source[a, k, jj, dr + d, dc + d]
+                    if wgt == 0.0:
+                        continue
+                    r2, c2 = r + dr, c + dc
+                    if 0 <= r2 < h and 0 <= c2 < w and free[r2, c2]:
+                        t[i, index[(k2, r2, c2)]] += wgt
+                    else:
+                        t[i, index[(k2, r, c)]] += wgt
+    return t
+
+
+def ref_expected(grid, params, n):
+    """Noise-free readings [S, 9] of every state from the float64 reference raycast."""
+    free = grid == 0
+    out = []
+    for k, r, c in ref_states(free, n):
+        theta = 2 * math.pi * k / n
+        theta = (theta + math.pi) % (2 * math.pi) - math.pi
+        offs = np.deg2rad(sensors.ray_offsets_deg())
+        dirs = np.stack([np.cos(theta + offs), np.sin(theta + offs)], -1)
+        t, _ = ref_cast(grid, params.resolution, np.array([c + 0.5, r + 0.5]) * params.resolution, dirs)
+        out.append(np.maximum(np.clip(t - params.robot_radius, 0.0, params.max_range), params.min_range))
+    return np.array(out)
+
+
+def to_flat(f, free):
+    """A belief [n, H, W] as the vector over ref_states."""
+    f = np.asarray(f, np.float64)
+    return np.array([f[k, r, c] for k, r, c in ref_states(free, f.shape[0])])
+
+
+# --------------------------------------------------------------------------------------------
+# Shared jitted functions (compiled once per shape)
+# --------------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=None)
+def loc_3x3():
+    loc = Localizer(NOISY, LocalizationConfig(n_headings=4))
+    maps = stack([map_from_grid(g, (0.5, 0.5), (2.5, 2.5), max_boxes=4) for g in GRIDS_3X3])
+    return loc, maps, jax.jit(jax.vmap(loc.model))(maps)
+
+
+@functools.lru_cache(maxsize=None)
+def jit_update(loc):
+    return jax.jit(jax.vmap(loc.update))
+
+
+# --------------------------------------------------------------------------------------------
+# Config
+# --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("field,value,allowed", [
+    ("n_headings", 0, "integers >= 1 (default 72)"), ("sensor_model", "lidar", "'rays', 'field'"),
+    ("p_outlier", 1.0, "floats in [0, 1)"), ("sigma_min", -1.0, "None or floats > 0"), ("field_factor", 0, "integers >= 1"),
+    ("resample_threshold", 2.0, "floats in [0, 1]")])
+def test_config_errors_name_the_field(field, value, allowed):
+    with pytest.raises(ValueError, match=re.escape(f"LocalizationConfig.{field}={value!r}: allowed values are {allowed}")):
+        LocalizationConfig(**{field: value}).validate()
+    with pytest.raises(ValueError, match="QMDPConfig.rule='x'"):
+        QMDPConfig(rule="x").validate()
+
+
+# --------------------------------------------------------------------------------------------
+# T
+# --------------------------------------------------------------------------------------------
+def test_stencil_rows_sum_to_one_and_default_turns_are_whole_bins():
+    st = motion_stencil(72, 1.0, 1.0, 0.0, 0.0)
+    np.testing.assert_allclose(st.w_source.sum(axis=(2, 3, 4)), 1.0, atol=1e-12)
+    assert st.w_source.shape[2] == 1  # noise off, 5° bins: every turn of eq. 5.12 is one heading offset
+    assert list(st.j_min) == [0, 6, 9, 12, -6, -9, -12, 0]
+    st = motion_stencil(4, 1.0, 1.0, 0.15, 0.1)
+    np.testing.assert_allclose(st.w_source.sum(axis=(2, 3, 4)), 1.0, atol=1e-12)
+
+
+def test_stencil_matches_monte_carlo_of_world_motion():
+    """Poses uniform in cell (0, 0) and heading bin k, moved by world.motion (the env's slip noise),
+    binned: the empirical distribution over (heading offset, cell offset) matches the stencil."""
+    n, params = 8, NOISY
+    st = motion_stencil(n, 1.0, 1.0, params.heading_noise, params.step_noise, 16, 9)
+    w = 2 * math.pi / n
+    p = 40_000
+    key = jax.random.PRNGKey(1)
+    k_pos, k_th, k_move = jax.random.split(key, 3)
+    pos = jax.random.uniform(k_pos, (p, 2)) + 10.0  # cell (10, 10): no border
+    for a, k in ((0, 0), (2, 1), (6, 3), (7, 2)):
+        theta = (k + jax.random.uniform(jax.random.fold_in(k_th, a), (p,)) - 0.5) * w
+        keys = jax.random.split(jax.random.fold_in(k_move, a), p)
+        new, th, _, _ = jax.vmap(world.motion, in_axes=(0, 0, 0, None, None))(keys, pos, theta, jnp.int32(a), params)
+        kb = np.floor(np.asarray(th) / w + 0.5).astype(int) % n
+        dc = np.floor(np.asarray(new[:, 0])).astype(int) - 10
+        dr = np.floor(np.asarray(new[:, 1])).astype(int) - 10
+        emp = np.zeros_like(st.w_source[a, k])
+        jj = (kb - k - st.j_min[a]) % n
+        assert jj.max() < emp.shape[0] and np.abs(dr).max() <= st.d and np.abs(dc).max() <= st.d
+        np.add.at(emp, (jj, dr + st.d, dc + st.d), 1.0 / p)
+        tv = 0.5 * np.abs(emp - st.w_source[a, k]).sum()
+        assert tv < 0.02, (a, k, tv)
+
+
+# --------------------------------------------------------------------------------------------
+# Z
+# --------------------------------------------------------------------------------------------
+def test_expected_readings_equal_float64_raycast():
+    loc, maps, models = loc_3x3()
+    for b, g in enumerate(GRIDS_3X3):
+        ref = ref_expected(g, NOISY, 4)
+        e = np.asarray(models.expected[b])[..., 0, :]  # [n, H, W, 9] (one sub-pose: the centre)
+        got = np.array([e[k, r, c] for k, r, c in ref_states(g == 0, 4)])
+        np.testing.assert_allclose(got, ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("ir", [False, True])
+def test_reading_density_integrates_to_one(ir):
+    params = EnvParams(max_range=0.3, min_range=0.04, sensor_noise=0.01, ir_robotino=True, resolution=0.05) if ir \
+        else NOISY
+    rm = Localizer(params, LocalizationConfig(n_headings=4)).readings
+    lo, hi = rm.min_range, rm.max_range
+    zs = np.linspace(lo, hi, 8_001)[1:-1]
+    ll = jax.jit(rm.log_likelihood)
+    for e in (lo, 0.5 * (lo + hi), 0.9 * hi, hi):
+        dens = np.exp(np.asarray(ll(jnp.asarray(zs, jnp.float32), jnp.float32(e))), dtype=np.float64)
+        ends = np.exp(np.asarray(ll(jnp.array([lo, hi], jnp.float32), jnp.float32(e))), dtype=np.float64)
+        total = np.trapezoid(dens, zs) + ends.sum()
+        assert abs(total - 1.0) < 2e-3, (ir, e, total)
+        bins = np.asarray(rm.bin_probs(jnp.float32(e), jnp.linspace(lo, hi, 5)))
+        assert abs(bins.sum() - 1.0) < 1e-5
+        if not ir:  # the float64 reference of the same mixture
+            for z in (lo, 0.3 * hi, e if lo < e < hi else 0.5 * hi, hi):
+                p = float(np.exp(ll(jnp.float32(z), jnp.float32(e))))
+                assert abs(p - ref_reading_prob(z, e, rm)) < 1e-5 * max(1.0, p)
+
+
+# --------------------------------------------------------------------------------------------
+# Eq. 4.20 and 4.22
+# --------------------------------------------------------------------------------------------
+def test_histogram_filter_equals_bruteforce_enumeration():
+    loc, maps, models = loc_3x3()
+    update = jit_update(loc)
+    rm = loc.readings
+    refs = []
+    for b, g in enumerate(GRIDS_3X3):
+        free = g == 0
+        t = [ref_transition(loc.stencil, free, a) for a in range(NUM_ACTIONS)]
+        np.testing.assert_allclose(np.stack(t).sum(-1), 1.0, atol=1e-12)
+        refs.append((free, t, ref_expected(g, NOISY, 4)))
+    f = jax.vmap(loc.uniform_prior)(models)
+    f_ref = [to_flat(f[b], refs[b][0]) for b in range(2)]
+    err = 0.0
+    rng = np.random.default_rng(0)
+    key = jax.random.PRNGKey(3)
+    pos = jnp.array([[1.3, 0.6], [0.4, 2.2]])
+    theta = jnp.array([0.3, -2.0])
+    for step in range(5):
+        actions = rng.integers(0, NUM_ACTIONS, size=2)
+        key, k_move, k_sense = jax.random.split(key, 3)
+        z = []
+        for b in range(2):  # the true robot: the env's motion and sensor with their noise
+            p2, th2 = _motion(jax.random.fold_in(k_move, b), pos[b], theta[b], jnp.int32(actions[b]), NOISY)
+            p2 = jnp.clip(p2, 0.55, 2.45)
+            pos, theta = pos.at[b].set(p2), theta.at[b].set(th2)
+            m_b = jax.tree.map(lambda x: x[b], maps)
+            z.append(_sense(jax.random.fold_in(k_sense, b), p2, th2, m_b, NOISY))
+        z = jnp.stack(z)
+        zn = np.asarray(z, np.float64)
+        f_prev = f
+        f = update(models, f, jnp.asarray(actions, jnp.int32), z)
+        for b in range(2):
+            free, t, e = refs[b]
+            pred = t[actions[b]].T @ to_flat(f_prev[b], free)  # eq. 4.20 from the same f_t
+            chained = t[actions[b]].T @ f_ref[b]  # and from the reference's own f_t
+            lik = np.array([np.prod([ref_reading_prob(zn[b, i], e[s, i], rm) for i in range(9)])
+                            for s in range(len(e))])
+            post = lik * pred
+            np.testing.assert_allclose(to_flat(f[b], free), post / post.sum(), atol=1e-6, err_msg=f"step {step} robot {b}")
+            f_ref[b] = lik * chained / np.sum(lik * chained)  # float32 rounding compounds over steps: 1e-5
+            np.testing.assert_allclose(to_flat(f[b], free), f_ref[b], atol=1e-5, err_msg=f"step {step} robot {b}")
+            assert abs(float(jnp.sum(f[b])) - 1.0) < 1e-5
+            assert float(jnp.sum(jnp.where(models.free[b][None], 0.0, f[b]))) == 0.0
+
+
+def test_observation_probability_sums_to_one_over_discretized_o():
+    loc, maps, models = loc_3x3()
+    model = jax.tree.map(lambda x: x[0], models)
+    f = jit_update(loc)(models, jax.vmap(loc.uniform_prior)(models), jnp.array([1, 1]), models.expected[:, 1, 1, 1, 0])[0]
+    edges = jnp.array([0.0, 1.0, 2.0, 6.0])
+    combos = jnp.asarray(np.stack(np.meshgrid(*[np.arange(3)] * 9, indexing="ij"), -1).reshape(-1, 9))
+    total = jax.jit(lambda a: jax.vmap(lambda o: loc.binned_observation_probability(model, f, a, o, edges))(combos))
+    for a in (0, 3, 7):
+        pr = total(jnp.int32(a))
+        assert abs(float(jnp.sum(pr)) - 1.0) < 1e-5, a
+        assert float(jnp.min(pr)) >= 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# Collapse, particles, acting
+# --------------------------------------------------------------------------------------------
+ASYM = np.zeros((8, 10), np.int8)
+ASYM[2:4, 2:5] = 1  # an L of walls and an object: no symmetry of the map maps it onto itself
+ASYM[4:6, 2] = 1
+ASYM[5:7, 7] = 2
+
+
+@pytest.mark.parametrize("sensor_model", ["rays", "field"])
+def test_noise_free_lattice_moves_collapse_onto_the_true_state(sensor_model):
+    params = EnvParams(max_range=6.0)
+    loc = Localizer(params, LocalizationConfig(n_headings=36, sigma_min=0.05, p_outlier=0.01, sensor_model=sensor_model,
+                                               field_factor=4))
+    m = map_from_grid(ASYM, (0.5, 0.5), (9.5, 7.5), max_boxes=8)
+    model = jax.jit(loc.model)(m)
+    pos, theta = jnp.array([6.5, 1.5]), jnp.float32(0.0)
+    sense = lambda p, t: _sense(jax.random.PRNGKey(0), p, t, m, params)
+    f = loc.correct(model, loc.uniform_prior(model), sense(pos, theta))
+    update = jax.jit(loc.update)
+    probs = []
+    for a in (0, 0, 7, 0, 7, 7):  # F, F, B, ...: whole cells along +x, headings unchanged
+        pos, theta = _motion(jax.random.PRNGKey(0), pos, theta, jnp.int32(a), params)
+        f = update(model, f, jnp.int32(a), sense(pos, theta))
+        k, r, c = loc.state_of(pos, theta)
+        probs.append(float(f[k, r, c]))
+    if sensor_model == "rays":
+        assert probs[-1] > 0.99 and max(probs[:3]) > 0.5, probs
+        np.testing.assert_allclose(loc.mode(f)[0], pos, atol=1e-5)
+    else:  # the likelihood field is blunter (max-range readings say nothing; interpolation blurs the surface)
+        assert min(probs) > 0.1 and probs[-1] > 0.3, probs
+
+
+def test_systematic_resample_keeps_counts_within_one():
+    w = np.random.default_rng(0).dirichlet(np.ones(50)).astype(np.float32)
+    w = jnp.asarray(w / w.sum())
+    idx = np.asarray(systematic_resample(jax.random.PRNGKey(1), w))
+    counts = np.bincount(idx, minlength=50)
+    expect = np.asarray(w) * 50
+    assert np.all(np.abs(counts - expect) < 1.0 + 1e-4)
+
+
+def test_particle_filter_agrees_with_histogram_filter():
+    """Both filters on a small noisy map, two robots vmapped, the same actions and readings; total
+    variation of the binned particles against the histogram belief (reported):
+
+    - one step from the same belief: particles drawn from the histogram's f_t (uniform within each
+      state, as the histogram assumes), one ``pf_step``, against the histogram's f_{t+1};
+    - free running: both filters from the same uniform prior for three steps.
+
+    The histogram scores a state by the mean likelihood of 27 sub-poses (``z_subsamples=3``; by the
+    centre alone it is ~0.5 away). Free running, the particles keep where in a cell the pose is and
+    the histogram cannot (its belief is uniform within a state), so the gap grows as the belief gets
+    sharper than a cell; 0.5 m × 15° states bring it to <= 0.11 (docs/LOCALIZATION.md)."""
+    params = EnvParams(max_range=6.0, heading_noise=0.2, step_noise=0.2, sensor_noise=0.1)
+    cfg = LocalizationConfig(n_headings=12, sigma_min=1.0, z_subsamples=3, resample_threshold=0.5)
+    loc = Localizer(params, cfg)
+    exact = params.replace(heading_noise=0.0, step_noise=0.0)
+    grid = np.zeros((6, 7), np.int8)
+    grid[2:4, 4] = 1
+    grid[4, 1] = 1
+    m = map_from_grid(grid, (0.5, 0.5), (6.5, 5.5), max_boxes=8)
+    n_part, robots = 50_000, 2
+    actions = jnp.array([[0, 0], [2, 4], [7, 7]], jnp.int32)  # [T, robots]: collision-free paths
+    pos, theta = jnp.array([[1.5, 1.5], [5.5, 4.8]]), jnp.array([0.1, 3.14])
+
+    @jax.jit
+    def run(key, pos, theta):
+        k_init, k_run = jax.random.split(key)
+        model = loc.model(m)
+        f0 = loc.uniform_prior(model)
+        parts = jax.vmap(lambda k: loc.sample_particles(k, f0, n_part))(jax.random.split(k_init, robots))
+        binned = jax.vmap(lambda pp: loc.bin_particles(pp, f0.shape[1:]))
+        pf_step = jax.vmap(loc.pf_step, in_axes=(0, None, 0, 0, 0))
+
+        def step(carry, x):
+            f, parts, pos, theta = carry
+            a, k = x
+            k_m, k_s, k_pf, k_draw, k_one = jax.random.split(k, 5)
+            pos, theta, _, _ = jax.vmap(world.motion, in_axes=(0, 0, 0, 0, None))(
+                jax.random.split(k_m, robots), pos, theta, a, exact)  # a likely path of the noisy model
+            clear = jax.vmap(lambda q: world.clearance(q, m, _no_discs(), params))(pos)
+            z = jax.vmap(lambda p, t, kk: sensors.sense(kk, p, t, m, _no_discs(), params)[0])(
+                pos, theta, jax.random.split(k_s, robots))
+            drawn = jax.vmap(lambda kk, ff: loc.sample_particles(kk, ff, n_part))(jax.random.split(k_draw, robots), f)
+            one = pf_step(jax.random.split(k_one, robots), model, drawn, a, z)
+            f = jax.vmap(loc.update, in_axes=(None, 0, 0, 0))(model, f, a, z)
+            parts = pf_step(jax.random.split(k_pf, robots), model, parts, a, z)
+            tv_one = jax.vmap(total_variation)(f, binned(one))
+            tv_run = jax.vmap(total_variation)(f, binned(parts))
+            gap = jnp.linalg.norm(jax.vmap(loc.mean_position)(f) - jnp.sum(parts.weight[..., None] * parts.pos, axis=1),
+                                  axis=-1)
+            return (f, parts, pos, theta), (jnp.stack([tv_one, tv_run, gap]), clear)
+
+        f = jnp.broadcast_to(f0, (robots,) + f0.shape)
+        return jax.lax.scan(step, (f, parts, pos, theta), (actions, jax.random.split(k_run, actions.shape[0])))[1]
+
+    stats, clear = run(jax.random.PRNGKey(7), pos, theta)
+    assert float(jnp.min(clear)) > params.d_col  # the true robots never collide (the env would end the episode)
+    tv_one, tv_run, gap = np.moveaxis(np.asarray(stats), 1, 0)  # [T, robots] each
+    print(f"particle vs histogram filter (1 m x 30 deg states), per step x robot: total variation one step from "
+          f"the same belief\n{np.round(tv_one, 3)}\nfree running\n{np.round(tv_run, 3)}\n"
+          f"free-running mean-position gap (m)\n{np.round(gap, 3)}")
+    # Measured (this seed): one step <= 0.17, free running <= 0.14 after one step and <= 0.45 after three, gap <= 0.25 m.
+    # Two particle filters of 50,000 differ by 0.03-0.2 from each other on these beliefs (Monte Carlo noise).
+    assert tv_one.max() < 0.25, tv_one
+    assert tv_run[0].max() < 0.2 and tv_run.max() < 0.6 and gap.max() < 0.4, (tv_run, gap)
+
+
+def test_qmdp_on_a_point_belief_drives_to_the_goal():
+    """Known start (a point prior), noise off: QMDP on the belief reaches the goal of a small map."""
+    from jaxnav.grid import planning_grid
+    from jaxnav.planners.dp import value_iteration
+    params = EnvParams(max_range=6.0, d_win=1.0)
+    loc = Localizer(params, LocalizationConfig(n_headings=36, sigma_min=0.3))
+    grid = np.zeros((12, 12), np.int8)
+    grid[4:8, 3:7] = 1  # a block between start and goal, and an object
+    grid[8:10, 8] = 2
+    m = map_from_grid(grid, (2.5, 2.5), (10.5, 9.5), max_boxes=8)
+    cfg = QMDPConfig()
+
+    @jax.jit
+    def plan(m):
+        model = loc.model(m)
+        free, tc, _ = planning_grid(m, params.resolution, params.robot_radius)
+        return model, q_table(loc, model, value_iteration(free, tc)[0], cfg)
+
+    model, q = plan(m)
+    pos, theta = jnp.array([2.5, 2.5]), jnp.float32(0.0)
+    sense = lambda p, t: sensors.sense(jax.random.PRNGKey(0), p, t, m, _no_discs(), params)[0]
+    f = loc.point_prior(model, pos, theta)
+
+    def step(carry, _):
+        f, pos, theta, done = carry
+        z = sense(pos, theta)
+        a = qmdp_action(loc, q, f, z, cfg)
+        p2, t2, _, _ = world.motion(jax.random.PRNGKey(0), pos, theta, a, params)
+        f2 = loc.update(model, f, a, sense(p2, t2))
+        keep = lambda x, y: jnp.where(done, x, y)
+        done2 = done | (jnp.linalg.norm(p2 - m.goal) <= params.d_win)
+        pos = keep(pos, p2)
+        return (keep(f, f2), pos, keep(theta, t2), done2), world.clearance(pos, m, _no_discs(), params)
+
+    (f, pos, theta, done), clear = jax.jit(lambda c: jax.lax.scan(step, c, None, length=25))(
+        (f, pos, theta, jnp.bool_(False)))
+    assert bool(done), pos
+    assert float(jnp.min(clear)) > params.d_col
