@@ -711,7 +711,8 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     seen9 = ok9 & jax.vmap(drivable)(rep9)
     val = v[cand[:, 0], cand[:, 1]].astype(jnp.float32) + jnp.linalg.norm(rep9 - pos, axis=-1) * (
         grid.COARSE_STRAIGHT / (f * res))
-    val = jnp.where(seen9 | ~jnp.any(seen9), val, jnp.inf)
+    mask9 = seen9 | ~jnp.any(seen9)  # the cells the robot can drive to (all 9 if none)
+    val = jnp.where(mask9, val, jnp.inf)
     cur = jnp.sum(jnp.where((jnp.arange(9) == jnp.argmin(val))[:, None], cand, 0), axis=0)
     n_path = int(math.ceil(pcfg.lookahead / (f * res))) + 2
     path = _descend(v, bits, cur, n_path, lay)  # [n_path + 1, 2] coarse cells
@@ -748,12 +749,13 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     trav_c = jax.vmap(traversable)(cands)
     ctg_c = jax.vmap(ctg)(cands)
     # Progress: a waypoint's route is shorter than the robot's own (a coarse cell's point the robot
-    # has passed, e.g. its own cell's, would pull it back and forth).
-    ctg_r = jnp.min(jnp.where(seen9 | ~jnp.any(seen9), field_metres(v[cand[:, 0], cand[:, 1]], lay, res)
+    # has passed, e.g. its own cell's, would pull it back and forth). The robot's route is measured
+    # to the cell centres, as ``cost_to_go`` measures the candidates'.
+    ctg_r = jnp.min(jnp.where(mask9, field_metres(v[cand[:, 0], cand[:, 1]], lay, res)
                               + jnp.linalg.norm((cand[:, ::-1].astype(jnp.float32) + 0.5) * (res * f) - pos, axis=-1),
                               jnp.inf))
     ahead = ctg_c < ctg_r - _PROGRESS
-    ok = los_c & (dist <= pcfg.lookahead) & ((dist >= pcfg.reach) | is_goal) & (((trav_c & ahead)) | is_goal)
+    ok = los_c & (dist <= pcfg.lookahead) & ((dist >= pcfg.reach) | is_goal) & ((trav_c & ahead) | is_goal)
     cost = jnp.where(is_goal, 0.0, ctg_c) + dist
     n_pts = pts.shape[0]
     on_path = jnp.arange(n_c) < n_pts
