@@ -202,7 +202,7 @@ def _main(argv=None) -> int:
         if algo_name is None or config is None:
             return fail(f"checkpoint {ckpt_dir} names no algorithm or config and there is no {cfg_file}")
         algo = trainer.make_algo(algo_name, config)
-        rs, meta = checkpoint.restore(ckpt_dir, trainer.abstract_state(algo), step, fallback=args.fallback)
+        net, meta = checkpoint.restore_params(ckpt_dir, trainer.abstract_state(algo), step, fallback=args.fallback)
         step = int(meta["step"])
     except (checkpoint.CheckpointError, ValueError, TypeError, OSError) as e:
         return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
@@ -226,7 +226,7 @@ def _main(argv=None) -> int:
     for k, e in enumerate(names):
         lrn = learners[e]
         env, params = lrn.env, lrn.env_params
-        policy = lrn.policy(rs.params)
+        policy = lrn.policy(net)
         scenarios = [("heldout", params)]
         if args.round_trip and k == 0:
             scenarios.append(("thesis_round_trip", params.replace(round_trip=True, max_steps=2 * params.max_steps)))
@@ -249,12 +249,12 @@ def _main(argv=None) -> int:
     label = f"{run_dir.resolve().name}, {algo_name} step {step}"  # every figure's title names run, step and family
     try:
         files.write_json(out_dir / "eval.json", report)
-        fig_files = [draw_fig5_2(out_dir, e, lrn, params, first, algo_name, rs.params, args, k == 0, label)
+        fig_files = [draw_fig5_2(out_dir, e, lrn, params, first, algo_name, net, args, k == 0, label)
                      for k, (e, lrn, params, first) in enumerate(figures)]
         if args.animate:
             for k, (e, lrn, params, first) in enumerate(figures):
                 t0 = time.time()
-                written, rec = write_animation(out_dir, e, lrn, params, first, rs.params, args, k == 0, label)
+                written, rec = write_animation(out_dir, e, lrn, params, first, net, args, k == 0, label)
                 size = sum(os.path.getsize(f) for f in written)
                 frames = viewer.frame_count(rec["steps"], rec["stride"])
                 report["envs"][e]["animation"] = {"files": [Path(f).name for f in written], "episodes": args.animate,

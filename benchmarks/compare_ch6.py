@@ -67,8 +67,8 @@ def load_learner(name: str, run_dir: Path | None, train_dir: Path):
             print(f"  trained in {time.time() - t0:.0f} s", flush=True)
     step, meta = checkpoint.read_meta(run_dir / "checkpoints")
     algo = make_learner(meta["algo"], meta["config"])
-    rs, meta = checkpoint.restore(run_dir / "checkpoints", trainer.abstract_state(algo), step)
-    return algo, rs.params, {"run": str(run_dir), "step": step, "env_steps": meta.get("env_steps"),
+    net, meta = checkpoint.restore_params(run_dir / "checkpoints", trainer.abstract_state(algo), step)
+    return algo, net, {"run": str(run_dir), "step": step, "env_steps": meta.get("env_steps"),
                              "train_wall_s": meta.get("wall_time")}
 
 

@@ -74,8 +74,8 @@ def main(argv=None):
     for run in args.run if "learner" in args.methods else []:
         step, meta = checkpoint.read_meta(run / "checkpoints")
         algo0 = make_learner(meta["algo"], meta["config"])
-        rs, _ = checkpoint.restore(run / "checkpoints", trainer.abstract_state(algo0), step)
-        trained.append((meta, rs.params))
+        net, _ = checkpoint.restore_params(run / "checkpoints", trainer.abstract_state(algo0), step)
+        trained.append((meta, net))
     learners = [(meta, net, v) for meta, net in trained for v in args.variant]
     rows = []
     for fam in args.families:

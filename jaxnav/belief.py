@@ -156,6 +156,15 @@ class PlanConfig:
     """the waypoint is reached within this distance (m): a new one is taken"""
     hysteresis: float = 3.0
     """a new route must be this much shorter (m) to replace the current waypoint"""
+    stall_radius: float = 3.0
+    """stall detector: a robot that stays within this distance (m) of where it last left such a
+    disc for ``stall_steps`` steps is stalled (a limit cycle: the greedy learners' timeouts on
+    rooms-250 all end in one, of period 2 or 6)"""
+    stall_steps: int = 40
+    """steps within ``stall_radius`` that make a stall"""
+    recover_steps: int = 40
+    """steps a stall hands to the belief planner's steering in the guided env (``GuidedEnv``, with
+    its shield on); 0: no recovery"""
 
     def validate(self) -> "PlanConfig":
         need = checker(self, "PlanConfig.")
@@ -165,6 +174,9 @@ class PlanConfig:
         need(self.los_margin >= 0, "los_margin", ">= 0")
         need(self.reach > 0, "reach", "> 0")
         need(self.hysteresis >= 0, "hysteresis", ">= 0")
+        need(self.stall_radius > 0, "stall_radius", "> 0 (m)")
+        need(self.stall_steps >= 1, "stall_steps", ">= 1")
+        need(self.recover_steps >= 0, "recover_steps", ">= 0 (0: no recovery)")
         return self
 
 
@@ -292,6 +304,10 @@ class PlanState:
     field: jax.Array  # int16 [hc, wc]: distance to the target (COARSE_STRAIGHT per coarse cell)
     target: jax.Array  # float32 [2]: target the field is for
     waypoint: jax.Array  # float32 [2]
+    last_pos: jax.Array = None  # float32 [2]: the robot's position one step ago (inf at an episode's start)
+    anchor: jax.Array = None  # float32 [2]: where the robot last left a disc of PlanConfig.stall_radius
+    stall: jax.Array = None  # int32 []: steps since then
+    recover: jax.Array = None  # int32 []: recovery steps left (GuidedEnv: the belief planner steers)
 
 
 @struct.dataclass
@@ -326,7 +342,9 @@ def init_belief(lay: Layout, cfg: BeliefConfig) -> Belief:
 def init_plan(lay: Layout, target: jax.Array) -> PlanState:
     z = jnp.zeros((lay.hc, lay.wc), jnp.int16)
     return PlanState(flags=jnp.zeros((lay.hc, lay.wc), jnp.uint8), obj_t=z - 2**15, field=z,
-                     target=jnp.full((2,), jnp.inf, jnp.float32), waypoint=jnp.asarray(target, jnp.float32))
+                     target=jnp.full((2,), jnp.inf, jnp.float32), waypoint=jnp.asarray(target, jnp.float32),
+                     last_pos=jnp.full((2,), jnp.inf, jnp.float32), anchor=jnp.full((2,), jnp.inf, jnp.float32),
+                     stall=jnp.int32(0), recover=jnp.int32(0))
 
 
 def memory_bytes(tree) -> int:
@@ -856,8 +874,25 @@ class BeliefEnv:
         """The state after an env step: a finished episode bumps the belief's episode (a lazy reset),
         then the step's observation is folded in."""
         belief = state.belief.replace(episode=state.belief.episode + done.astype(jnp.int32))
-        belief, plan = self._observe(belief, state.plan, es, obs)
+        plan = state.plan
+        if plan is not None:
+            plan = self._track(plan, state.env.pos, es.pos, done)
+        belief, plan = self._observe(belief, plan, es, obs)
         return BeliefState(env=es, belief=belief, plan=plan)
+
+    def _track(self, plan: PlanState, before: jax.Array, after: jax.Array, done: jax.Array) -> PlanState:
+        """The route belief's memory of the robot's motion: where it was one step ago (the shield's
+        no-return rule) and the stall detector (``PlanConfig.stall_radius``, ``stall_steps``,
+        ``recover_steps``): a robot that stays within ``stall_radius`` of where it last left such a
+        disc for ``stall_steps`` steps is stalled, and ``recover`` counts down ``recover_steps``."""
+        pc = self.plan_cfg
+        out = done | (jnp.linalg.norm(after - plan.anchor) > pc.stall_radius)
+        stall = jnp.where(out, 0, plan.stall + 1)
+        trigger = (stall >= pc.stall_steps) & (pc.recover_steps > 0)
+        recover = jnp.where(done, 0, jnp.where(trigger, pc.recover_steps, jnp.maximum(plan.recover - 1, 0)))
+        return plan.replace(last_pos=jnp.where(done, jnp.inf, before).astype(jnp.float32),
+                            anchor=jnp.where(out, after, plan.anchor).astype(jnp.float32),
+                            stall=jnp.where(trigger, 0, stall).astype(jnp.int32), recover=recover.astype(jnp.int32))
 
     # The belief as arrays (tests, figures).
     def logodds(self, state: BeliefState) -> jax.Array:

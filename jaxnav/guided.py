@@ -24,7 +24,9 @@ point of the belief path within ``lookahead`` in line of sight on the belief, wi
   whose swept step is unsafe by what the robot sensed (``sensed_safe``: this step's rays and the
   belief's occupied cells, never the true map) is replaced by the safe action nearest the
   waypoint (``steer``, the belief planner's rule). Nine rays 40 deg apart cannot see a wall's end
-  face between them; the belief remembers it. Learners store the executed action, so Q-learning
+  face between them; the belief remembers it. An action that undoes the last step (back to where
+  the robot was one step ago, ``PlanState.last_pos``) is refused too while another is safe: a
+  greedy policy otherwise can swing between two poses until the episode times out. Learners store the executed action, so Q-learning
   learns from the shielded transitions.
 - ``aim="goal"`` (the ablation, ``LearnerConfig.guide_to``): V_t and I_t of the raw goal instead of
   the waypoint (the rest unchanged): a policy that uses the waypoint loses its way.
@@ -61,6 +63,12 @@ class SteerConfig:
     """clearance (m, rim) the swept step keeps from the belief's occupied cells"""
     turn_tiebreak: float = 0.05
     """metres of score per radian of turn (prefers straight moves on ties)"""
+    no_return: bool = True
+    """refuse an action whose predicted pose is within half a step of where the robot was one step
+    ago (the undo of the last step: a forward step after a backward one, or the reverse), unless no
+    other action is safe. Without it a greedy policy can swing between two poses for the rest of an
+    episode (all 17 timeouts of the generalist on 100 rooms-250 maps were such limit cycles, 16 of
+    period 2)"""
 
     def validate(self) -> "SteerConfig":
         need = checker(self, "SteerConfig.")
@@ -111,17 +119,23 @@ def sensed_safe(benv: bl.BeliefEnv, obs: jax.Array, state, params: EnvParams, cf
 
 
 def steer_and_safe(benv: bl.BeliefEnv, obs: jax.Array, state, params: EnvParams, cfg: SteerConfig):
-    """``(steer's action, sensed_safe's safe [8])`` of one robot."""
+    """``(steer's action, allowed [8])`` of one robot: ``sensed_safe``'s safe actions less, with
+    ``cfg.no_return``, those that undo the last step (when another safe action is left)."""
     safe, room, nxt = sensed_safe(benv, obs, state, params, cfg)
+    if cfg.no_return:
+        back = jnp.linalg.norm(nxt - state.plan.last_pos[None, :], axis=-1) < 0.5 * params.step_length
+        fresh = safe & ~back
+        safe = jnp.where(jnp.any(fresh), fresh, safe)
     score = jnp.linalg.norm(nxt - state.plan.waypoint[None, :], axis=-1) + cfg.turn_tiebreak * jnp.abs(world.TURNS)
     a = jnp.argmin(jnp.where(safe, score, jnp.inf))
     return jnp.where(jnp.any(safe), a, jnp.argmax(room)).astype(jnp.int32), safe
 
 
 def steer(benv: bl.BeliefEnv, obs: jax.Array, state, params: EnvParams, cfg: SteerConfig) -> jax.Array:
-    """The belief planner's action (one robot): among the actions ``sensed_safe`` allows, the one
-    whose predicted pose (the noise-free motion of eq. 5.12) is nearest the waypoint, plus
-    ``turn_tiebreak`` x |turn| (rad); if none is safe, the one with the most room by the rays."""
+    """The belief planner's action (one robot): among the actions ``sensed_safe`` allows (less the
+    undo of the last step, ``SteerConfig.no_return``), the one whose predicted pose (the noise-free
+    motion of eq. 5.12) is nearest the waypoint, plus ``turn_tiebreak`` x |turn| (rad); if none is
+    safe, the one with the most room by the rays."""
     return steer_and_safe(benv, obs, state, params, cfg)[0]
 
 
@@ -221,10 +235,12 @@ class GuidedEnv(bl.BeliefEnv):
     def apply_safe_rule(self, state: bl.BeliefState, action, params=None, obs=None):
         """The executed action: the waypoint-seeking rule in SS, else ``action``; then the shield
         (when on and ``obs``, the observation the action was chosen on, is given): an action
-        ``sensed_safe`` refuses becomes ``steer``'s (the belief planner's) choice."""
+        ``sensed_safe`` refuses, or that undoes the last step (``SteerConfig.no_return``), becomes
+        ``steer``'s (the belief planner's) choice; so does every action of a recovery (``PlanState.recover``
+        > 0: the robot stalled, ``PlanConfig.stall_steps``)."""
         params = self.default_params if params is None else params
         a = jnp.where(self.env.is_safe(state.env, params), self.safe_action(state), action)
         if self.shield is None or obs is None:
             return a
         best, safe = steer_and_safe(self, obs, state, params, self.shield)
-        return jnp.where(safe[a], a, best).astype(jnp.int32)
+        return jnp.where(safe[a] & (state.plan.recover <= 0), a, best).astype(jnp.int32)

@@ -15,7 +15,7 @@ import helpers
 from jaxnav import sensors
 from jaxnav.generators.mixed import Mixed
 from jaxnav.guided import GUIDED_OBS_SIZE, ROUTE_SCALE, GuidedEnv
-from jaxnav.types import FREE, NUM_RAYS, SS, WALL
+from jaxnav.types import ACTION_NAMES, FREE, NUM_RAYS, SS, WALL
 from jaxnav import world
 from jaxnav.planners import belief_planner
 
@@ -258,3 +258,76 @@ def test_shield_treats_a_never_observed_cell_beside_an_occupied_one_as_occupied(
     assert blocked((10.5, 9.0), (10.5, 9.6))       # the occupied cell itself
     assert not blocked((14.5, 9.0), (14.5, 9.6))   # unknown, but nothing occupied beside it
     assert not blocked((11.5, 8.0), (11.5, 8.8))   # 1.2 m below: clear of everything
+
+
+def test_shield_refuses_the_undo_of_the_last_step_unless_nothing_else_is_safe():
+    """SteerConfig.no_return on a hand-set memory: the robot at (6.5, 13.5) facing east, 1.5 m below
+    the L map's wall (in range: not the safe state), one step (1 m) east of where it was
+    (``last_pos`` = (5.5, 13.5)). The
+    backward step B would put it back there: the shield refuses it and executes a safe action whose
+    predicted pose (eq. 5.12, noise-free) is at least half a step from ``last_pos``; with no memory
+    (``last_pos`` = inf, an episode's start) or ``no_return=False`` B is executed as chosen."""
+    from jaxnav.guided import SteerConfig, sensed_safe
+
+    genv, env, params = genv_of()
+    m = l_map().replace(start=jnp.array([6.5, 13.5], jnp.float32))
+    obs, s = genv.reset_episode(jax.random.PRNGKey(0), m, helpers.no_discs(), jnp.float32(0.0), params)
+    assert int(s.env.prop) != SS
+    back = ACTION_NAMES.index("B")
+    assert np.isinf(np.asarray(s.plan.last_pos)).all()  # an episode starts with no memory
+    assert int(genv.apply_safe_rule(s, jnp.int32(back), params, obs)) == back
+    moved = s.replace(plan=s.plan.replace(last_pos=jnp.array([5.5, 13.5], jnp.float32)))
+    safe, _, nxt = sensed_safe(genv, obs, moved, params, genv.shield)
+    assert bool(safe[back])  # B is safe by the rays: only the memory refuses it
+    a = int(genv.apply_safe_rule(moved, jnp.int32(back), params, obs))
+    assert a != back and bool(safe[a])
+    assert np.linalg.norm(np.asarray(nxt[a]) - np.array([5.5, 13.5])) >= 0.5 * params.step_length
+    free = GuidedEnv(env, params=params, shield=SteerConfig(no_return=False))
+    assert int(free.apply_safe_rule(moved, jnp.int32(back), params, obs)) == back
+
+
+def test_stall_detector_hands_a_limit_cycle_to_the_planner_and_lets_go():
+    """``BeliefEnv._track`` against a NumPy reference of the rule: a robot swinging between two
+    poses 1 m apart (a period-2 limit cycle) stays within ``stall_radius`` = 3 m of its anchor, so
+    after ``stall_steps`` steps ``recover`` = ``recover_steps`` counts down; a robot driving on in
+    a straight line never stalls; an episode's end clears everything. The guided env then executes
+    the planner's action whatever the learner chose."""
+    import dataclasses
+
+    from jaxnav.guided import steer
+
+    genv, env, params = genv_of()
+    pc = dataclasses.replace(genv.plan_cfg, stall_steps=5, recover_steps=3)
+    genv2 = GuidedEnv(env, params=params, plan=pc)
+    obs, s = genv2.reset_episode(jax.random.PRNGKey(0), l_map(), helpers.no_discs(), jnp.float32(0.0), params)
+    track = jax.jit(lambda p, a, b, d: genv2._track(p, a, b, d))
+
+    def reference(path, done):
+        anchor, stall, rec, out = np.full(2, np.inf), 0, 0, []
+        for t in range(1, len(path)):
+            left = done[t] or np.linalg.norm(path[t] - anchor) > pc.stall_radius
+            anchor = path[t] if left else anchor
+            stall = 0 if left else stall + 1
+            trig = stall >= pc.stall_steps
+            rec = 0 if done[t] else (pc.recover_steps if trig else max(rec - 1, 0))
+            stall = 0 if trig else stall
+            out.append(rec)
+        return out
+
+    swing = np.array([[6.5 + (t % 2), 8.5] for t in range(16)], np.float32)
+    line = np.array([[2.5 + t, 8.5] for t in range(16)], np.float32)
+    for path, done in ((swing, [False] * 16), (line, [False] * 16), (swing, [False] * 9 + [True] + [False] * 6)):
+        p, got = s.plan, []
+        for t in range(1, len(path)):
+            p = track(p, jnp.asarray(path[t - 1]), jnp.asarray(path[t]), jnp.asarray(done[t]))
+            got.append(int(p.recover))
+        assert got == reference(path, done)
+    assert max(reference(swing, [False] * 16)) == 3 and max(reference(line, [False] * 16)) == 0
+    m = l_map().replace(start=jnp.array([6.5, 13.5], jnp.float32))  # below the wall: not the safe state
+    obs, s = genv2.reset_episode(jax.random.PRNGKey(0), m, helpers.no_discs(), jnp.float32(0.0), params)
+    assert int(s.env.prop) != SS
+    rec = s.replace(plan=s.plan.replace(recover=jnp.int32(2)))
+    planner = int(steer(genv2, obs, rec, params, genv2.shield))
+    learner = ACTION_NAMES.index("L30") if planner != ACTION_NAMES.index("L30") else ACTION_NAMES.index("R30")
+    assert int(genv2.apply_safe_rule(s, jnp.int32(learner), params, obs)) == learner  # safe: the learner's
+    assert int(genv2.apply_safe_rule(rec, jnp.int32(learner), params, obs)) == planner  # recovering: the planner's

@@ -285,3 +285,33 @@ def test_strict_json_writes_null_with_a_reason(tmp_path):
     assert back["path_length"] == {"mean": None, "mean_note": "no successful episode"}
     files.append_metrics(tmp_path / "m.jsonl", {"update": 1, "loss": float("nan")})
     assert files.read_metrics(tmp_path / "m.jsonl") == [{"update": 1, "loss": None, "loss_note": "not finite (nan)"}]
+
+
+def test_restore_params_reads_the_network_of_a_checkpoint_whose_env_state_differs(tmp_path):
+    """``checkpoint.restore_params`` (what eval.py and the benchmarks use) reads the network through
+    the layout the checkpoint records: a state saved before a field was added to the env state
+    (here ``env_state['last']``) is refused by ``restore`` but gives its exact network here; a
+    network of another shape is refused, naming the array."""
+    from flax import struct
+
+    @struct.dataclass
+    class State:
+        params: dict
+        env_state: dict
+
+    f32 = lambda *shape: jax.ShapeDtypeStruct(shape, np.float32)
+    w = np.arange(6, dtype=np.float32).reshape(2, 3)
+    saved = State(params={"b": np.full(3, 0.5, np.float32), "w": w}, env_state={"pos": np.ones((4, 2), np.float32)})
+    mngr = checkpoint.manager(tmp_path / "ck")
+    checkpoint.save(mngr, 7, saved, {"algo": "nnql"})
+    mngr.close()
+    now = State(params={"b": f32(3), "w": f32(2, 3)}, env_state={"last": f32(4, 2), "pos": f32(4, 2)})
+    with pytest.raises(checkpoint.CheckpointError, match="does not match this config's state"):
+        checkpoint.restore(tmp_path / "ck", now)
+    params, meta = checkpoint.restore_params(tmp_path / "ck", now)
+    assert meta["step"] == 7
+    np.testing.assert_array_equal(np.asarray(params["w"]), w)
+    np.testing.assert_array_equal(np.asarray(params["b"]), saved.params["b"])
+    other = State(params={"b": f32(3), "w": f32(3, 3)}, env_state=now.env_state)
+    with pytest.raises(checkpoint.CheckpointError, match=r"network: array \.params\['w'\] is float32\[2, 3\]"):
+        checkpoint.restore_params(tmp_path / "ck", other)

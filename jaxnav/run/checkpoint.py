@@ -222,26 +222,10 @@ def _item_path(key: str, meta: dict, paths: list[str]) -> str:
     return stored.get("path") or (paths[int(key)] if int(key) < len(paths) else f"item {key}")
 
 
-def _restore_step(d: Path, abstract_state: Any, step: int, warn: Callable[[str], None]) -> tuple[Any, dict]:
-    step, meta = read_meta(d, step)
-    leaves, treedef = jax.tree.flatten(abstract_state)
-    paths = leaf_paths(abstract_state)
-    # Leaves without a sharding restore onto the first local device, whatever layout saved them
-    # (a checkpoint written on a 4-device mesh restores on one device and vice versa).
-    one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    target = _to_items([jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None) or one)
-                        for x in leaves])
+def _read_items(d: Path, step: int, meta: dict, target: dict, paths: list[str]) -> dict:
+    """The arrays ``target`` (item key -> ShapeDtypeStruct) of step ``step``, each verified against
+    its stored checksum (when the checkpoint has them)."""
     sums = meta.get("checksums")
-    if isinstance(sums, dict):
-        for key, want in sums.items():  # the saved tree must be this config's tree
-            if key not in target or int(key) >= len(paths) or want.get("path") != paths[int(key)]:
-                raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's "
-                                      f"state: array {want.get('path')} (item {key}) has no place in it")
-            t = target[key]
-            if list(want.get("shape", [])) != list(t.shape) or want.get("dtype") != str(t.dtype):
-                raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's "
-                                      f"state: array {want['path']} is {want.get('dtype')}{list(want.get('shape', []))}"
-                                      f" there, {t.dtype}{list(t.shape)} in this config")
     mngr = ocp.CheckpointManager(d, item_names=("state", "meta"))
     try:
         with _muted():
@@ -267,10 +251,77 @@ def _restore_step(d: Path, abstract_state: Any, step: int, warn: Callable[[str],
                 raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) is corrupt: array "
                                       f"{want.get('path')} fails its checksum (stored crc32 {want['crc32']}, "
                                       f"read {got})")
-    else:
+    return items
+
+
+def _one_device():
+    return jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+
+
+def _restore_step(d: Path, abstract_state: Any, step: int, warn: Callable[[str], None]) -> tuple[Any, dict]:
+    step, meta = read_meta(d, step)
+    leaves, treedef = jax.tree.flatten(abstract_state)
+    paths = leaf_paths(abstract_state)
+    # Leaves without a sharding restore onto the first local device, whatever layout saved them
+    # (a checkpoint written on a 4-device mesh restores on one device and vice versa).
+    one = _one_device()
+    target = _to_items([jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None) or one)
+                        for x in leaves])
+    sums = meta.get("checksums")
+    if isinstance(sums, dict):
+        for key, want in sums.items():  # the saved tree must be this config's tree
+            if key not in target or int(key) >= len(paths) or want.get("path") != paths[int(key)]:
+                raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's "
+                                      f"state: array {want.get('path')} (item {key}) has no place in it")
+            t = target[key]
+            if list(want.get("shape", [])) != list(t.shape) or want.get("dtype") != str(t.dtype):
+                raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's "
+                                      f"state: array {want['path']} is {want.get('dtype')}{list(want.get('shape', []))}"
+                                      f" there, {t.dtype}{list(t.shape)} in this config")
+    items = _read_items(d, step, meta, target, paths)
+    if not isinstance(sums, dict):
         warn(f"checkpoint step {step} was written before checksums (format_version "
              f"{meta.get('format_version')}): its arrays are not verified")
     full = [items[f"{i:05d}"] if x.size > 0 else jax.numpy.zeros(x.shape, x.dtype) for i, x in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, full), meta
+
+
+def _restore_params_step(d: Path, abstract_state: Any, step: int, warn: Callable[[str], None]) -> tuple[Any, dict]:
+    """The ``params`` subtree of step ``step``, read through the layout the checkpoint stores (its
+    checksums name every array's path, shape and dtype), so a checkpoint whose env state or replay
+    differs from this jaxnav's (a field added to the belief state, say) still gives its network."""
+    step, meta = read_meta(d, step)
+    sums = meta.get("checksums")
+    if not isinstance(sums, dict):  # written before checksums: only the whole state can be read
+        state, meta = _restore_step(d, abstract_state, step, warn)
+        return state.params, meta
+    abstract = abstract_state.params
+    leaves, treedef = jax.tree.flatten(abstract)
+    want_paths = [".params" + p for p in leaf_paths(abstract)]
+    stored = {want.get("path"): key for key, want in sums.items()}
+    one = _one_device()
+    target = {key: jax.ShapeDtypeStruct(tuple(w["shape"]), np.dtype(w["dtype"]), sharding=one)
+              for key, w in sums.items() if str(w.get("path", "")).startswith(".params")}
+    for path, x in zip(want_paths, leaves):
+        if x.size == 0:
+            continue
+        key = stored.get(path)
+        if key is None:
+            raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's "
+                                  f"network: it holds no array {path}")
+        t = target[key]
+        if list(t.shape) != list(x.shape) or str(t.dtype) != str(x.dtype):
+            raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's "
+                                  f"network: array {path} is {t.dtype}{list(t.shape)} there, {x.dtype}{list(x.shape)} "
+                                  f"in this config")
+    if len(target) != sum(1 for x in leaves if x.size > 0):
+        extra = sorted(set(sums[k]["path"] for k in target) - set(want_paths))
+        raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's network: "
+                              f"arrays {extra[:3]} have no place in it")
+    full_target = {key: jax.ShapeDtypeStruct(tuple(w["shape"]), np.dtype(w["dtype"]), sharding=one)
+                   for key, w in sums.items()}
+    items = _read_items(d, step, meta, full_target, [w.get("path", "") for w in sums.values()])
+    full = [items[stored[p]] if x.size > 0 else jax.numpy.zeros(x.shape, x.dtype) for p, x in zip(want_paths, leaves)]
     return jax.tree.unflatten(treedef, full), meta
 
 
@@ -279,7 +330,7 @@ def _stderr(msg: str) -> None:
 
 
 def restore(directory, abstract_state: Any, step: int | None = None, fallback: bool = False,
-            warn: Callable[[str], None] = _stderr) -> tuple[Any, dict]:
+            warn: Callable[[str], None] = _stderr, _read=_restore_step) -> tuple[Any, dict]:
     """Restore (state, meta) through the abstract tree ``abstract_state``; shapes, dtypes and every
     array's checksum are checked (``CheckpointError`` naming the step and the array).
 
@@ -293,7 +344,7 @@ def restore(directory, abstract_state: Any, step: int | None = None, fallback: b
     first = None
     for s in candidates:
         try:
-            state, meta = _restore_step(d, abstract_state, s, warn)
+            state, meta = _read(d, abstract_state, s, warn)
         except CheckpointError as e:
             first = first or e
             if fallback:
@@ -308,3 +359,15 @@ def restore(directory, abstract_state: Any, step: int | None = None, fallback: b
     if earlier:
         raise CheckpointError(f"{first} (--fallback restores the latest earlier step that verifies, of {earlier})")
     raise first
+
+
+def restore_params(directory, abstract_state: Any, step: int | None = None, fallback: bool = False,
+                   warn: Callable[[str], None] = _stderr) -> tuple[Any, dict]:
+    """``(params, meta)``: the network alone, for evaluation (``eval.py``, the benchmarks).
+
+    Unlike ``restore`` it reads the checkpoint through the layout the checkpoint itself records, so
+    only the network (``abstract_state.params``: its paths, shapes, dtypes) must match this config;
+    a checkpoint of an older jaxnav whose env state differs (training resumes need ``restore``)
+    still evaluates. Every array read is verified against its checksum; ``fallback`` as ``restore``.
+    """
+    return restore(directory, abstract_state, step, fallback, warn, _read=_restore_params_step)
