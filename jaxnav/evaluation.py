@@ -41,13 +41,18 @@ def optimal_lengths(maps, params, model: str = "lower") -> np.ndarray:
     return optimal.cached_lengths(maps, params, model)
 
 
-def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0, stochastic: bool = False):
+def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0, stochastic: bool = False,
+            transitions: bool = False):
     """Run ``policy(obs [N,20], state [N]) -> actions [N]`` until each robot's first episode ends
     (``stochastic``: ``policy(obs, state, key)``, given a fresh key every step).
 
     Returns per-robot first-episode statistics and, for the first ``record`` robots, their
     positions [record, max_steps + 1, 2]: the start, then the pose after each step (the last one
     the episode's end pose, before the auto-reset), frozen after the episode ends.
+    ``transitions``: also return every step's transition, step axis first ([max_steps, N, ...]):
+    ``obs``, ``action``, ``reward``, ``next_obs`` (the pre-reset observation), ``terminated``,
+    ``prop`` (p_t of the state acted in) and ``valid`` (the step belongs to the first episode);
+    the demonstrations of ``jaxnav.demos`` are these.
     """
     n = obs.shape[0]
 
@@ -60,6 +65,8 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
             a = policy(obs, state)
         obs2, state2, r, term, trunc, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k, n), state, a, params)
+        tr = (dict(obs=obs, action=a.astype(jnp.int32), reward=r, next_obs=info["final_observation"],
+                   terminated=term, prop=state.prop.astype(jnp.int8), valid=~fin) if transitions else None)
         done = (term | trunc) & ~fin
         out = {name: jnp.where(done, info[src], out[name]) for name, src in
                (("success", "success"), ("collision", "collision"), ("timeout", "timeout"),
@@ -68,17 +75,17 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
         end = info["final_pos"] if "final_pos" in info else jnp.where(done[:, None], state.pos, state2.pos)
         pos = jnp.where(fin[:record, None], last, end[:record])
         fin = fin | done
-        return (obs2, state2, fin, out, pos), pos
+        return (obs2, state2, fin, out, pos), (pos, tr)
 
     zero_f = jnp.zeros((n,), jnp.float32)
     zero_b = jnp.zeros((n,), bool)
     out0 = {"success": zero_b, "collision": zero_b, "timeout": zero_b, "path_length": zero_f, "energy": zero_f,
             "steps": jnp.zeros((n,), jnp.int32)}
-    (obs, state_end, fin, out, _), traj = jax.lax.scan(body, (obs, state, zero_b, out0, state.pos[:record]),
-                                                       jax.random.split(key, max_steps))
+    (obs, state_end, fin, out, _), (traj, trans) = jax.lax.scan(body, (obs, state, zero_b, out0, state.pos[:record]),
+                                                                jax.random.split(key, max_steps))
     traj = jnp.concatenate([state.pos[None, :record], traj], axis=0).transpose(1, 0, 2)
     out["finished"] = fin
-    return out, traj
+    return (out, traj, trans) if transitions else (out, traj)
 
 
 def _rows_where(mask, a, b):

@@ -1,0 +1,111 @@
+"""MaxEnt IRL (issue 18) on hand-made grids: the soft-VI gradient against finite differences, and a
+known reward recovered well enough that its optimal policy is the expert's (NumPy references)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from jaxnav.learners import irl
+from jaxnav.planners import dp
+
+GAMMA, ITERS, HORIZON = 0.9, 120, 120
+
+
+def _grid():
+    free = np.ones((5, 6), bool)
+    free[1:4, 2] = False  # a wall with gaps above and below
+    goal = np.array([2, 5])
+    # features: step cost, a "near wall" flag (the column beside the wall), goal indicator
+    near = np.zeros((5, 6), bool)
+    near[:, 3] = True
+    at_goal = np.zeros((5, 6), bool)
+    at_goal[goal[0], goal[1]] = True
+    phi = np.stack([np.ones((5, 6)), near, at_goal], -1).astype(np.float32) * free[..., None]
+    return free, goal, phi
+
+
+def numpy_q(r, free, goal, gamma, hard=True, iters=400):
+    """Reference (soft or hard) VI with explicit loops over cells and moves."""
+    h, w = free.shape
+    v = r.astype(np.float64).copy()
+    for _ in range(iters):
+        q = np.full((8, h, w), -np.inf)
+        for i in range(h):
+            for j in range(w):
+                if not free[i, j]:
+                    continue
+                for k, (dy, dx) in enumerate(dp.MOVES):
+                    a, b = i + dy, j + dx
+                    ok = 0 <= a < h and 0 <= b < w and free[a, b]
+                    if ok and dy and dx:
+                        ok = free[i + dy, j] and free[i, j + dx]
+                    if ok:
+                        q[k, i, j] = r[i, j] + gamma * v[a, b]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            nv = q.max(0) if hard else np.log(np.exp(q - q.max(0)).sum(0)) + q.max(0)
+        nv[goal[0], goal[1]] = r[goal[0], goal[1]]
+        v = np.where(free, nv, 0.0)
+    return v, q
+
+
+def test_soft_values_match_numpy():
+    free, goal, phi = _grid()
+    r = phi @ np.array([-0.5, -1.0, 3.0], np.float32)
+    v, q = irl.soft_values(jnp.asarray(r), irl.allowed_moves(jnp.asarray(free)), jnp.asarray(goal), GAMMA, 300)
+    v_ref, _ = numpy_q(r, free, goal, GAMMA, hard=False)
+    np.testing.assert_allclose(np.asarray(v)[free], v_ref[free], atol=1e-4)
+
+
+def test_gradient_matches_finite_differences():
+    free, goal, phi = _grid()
+    allowed = irl.allowed_moves(jnp.asarray(free))
+    rho0 = free / free.sum()
+    pi_e = irl.one_hot_policy(jnp.full(free.shape, 0), allowed)  # any expert: "always east" where allowed
+    mu_e = irl.feature_counts(irl.occupancy(jnp.asarray(rho0, jnp.float32), pi_e, jnp.asarray(goal), GAMMA, HORIZON),
+                              jnp.asarray(phi))
+    args = (jnp.asarray(phi), allowed, jnp.asarray(goal), jnp.asarray(rho0, jnp.float32), mu_e)
+    w = jnp.array([-0.3, 0.4, 1.0], jnp.float32)
+    g = np.asarray(irl.gradient(w, *args, GAMMA, ITERS, HORIZON))
+    f = jax.jit(lambda w: irl.objective(w, *args, GAMMA, ITERS))
+    eps = 1e-2
+    fd = np.array([(float(f(w.at[i].add(eps))) - float(f(w.at[i].add(-eps)))) / (2 * eps) for i in range(3)])
+    np.testing.assert_allclose(g, fd, rtol=2e-2, atol=2e-3)
+
+
+def test_known_reward_is_recovered_to_the_experts_policy():
+    """Expert = the optimal policy of a known reward (NumPy VI); after MaxEnt IRL from every free
+    cell, the optimal policy of the learned reward takes the expert's move wherever that is unique."""
+    free, goal, phi = _grid()
+    w_true = np.array([-1.0, -2.0, 5.0], np.float32)
+    _, q_true = numpy_q(phi @ w_true, free, goal, GAMMA)
+    expert = np.argmax(q_true, 0)
+    srt = np.sort(q_true, 0)
+    with np.errstate(invalid="ignore"):  # -inf - -inf on cells with fewer than 2 moves
+        unique = free & (srt[-1] - srt[-2] > 1e-3)
+    unique[goal[0], goal[1]] = False
+    assert unique.sum() >= 15
+    allowed = irl.allowed_moves(jnp.asarray(free))
+    moves = jnp.where(jnp.asarray(free), jnp.asarray(expert), -1).at[goal[0], goal[1]].set(-1)
+    rho0 = jnp.asarray(free / free.sum(), jnp.float32)
+    occ = irl.occupancy(rho0, irl.one_hot_policy(moves, allowed), jnp.asarray(goal), GAMMA, HORIZON)
+    mu_e = irl.feature_counts(occ, jnp.asarray(phi))
+    args = (jnp.asarray(phi), allowed, jnp.asarray(goal), rho0, mu_e)
+    tx = optax.adam(0.1)
+
+    def body(c, _):
+        w, s = c
+        u, s = tx.update(-irl.gradient(w, *args, GAMMA, ITERS, HORIZON), s, w)
+        return (optax.apply_updates(w, u), s), None
+
+    w0 = jnp.zeros(3, jnp.float32)
+    (w, _), _ = jax.jit(lambda w0: jax.lax.scan(body, (w0, tx.init(w0)), None, length=300))(w0)
+    _, q = numpy_q(phi @ np.asarray(w), free, goal, GAMMA)
+    np.testing.assert_array_equal(np.argmax(q, 0)[unique], expert[unique])
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match=r"--irl-gamma=1.0: allowed values are \(0, 1\)"):
+        irl.IRLConfig(irl_gamma=1.0).validate()
+    with pytest.raises(ValueError, match="--starts='x': allowed values are 'start', 'all'"):
+        irl.IRLConfig(starts="x").validate()
