@@ -1,5 +1,6 @@
 """Train a jaxnav learner: ``python train.py`` (the generalist: NNQL with the guided observation on
-the mixed map families, issue 16); ``--preset reactive`` is the thesis's reactive agent on thesis-250.
+the mixed map families, issue 16); ``--preset reactive`` is the thesis's reactive agent on thesis-250,
+``--preset thesis`` the thesis's own run (one robot, 500 episodes, Table 5.3; issue 19).
 
 ``--algo NAME`` picks the learner (every entry of ``jaxnav.run.trainer.ALGOS``); its options are
 ``--NAME.FIELD`` (``python train.py --help`` lists them all with meanings and defaults).
@@ -31,9 +32,10 @@ class Common:
 
     algo: str = "nnql"
     """learner to train"""
-    preset: Literal["generalist", "reactive"] = "generalist"
-    """nnql starting point: 'generalist' (guided observation on the belief route, mixed map families; issue 16)
-    or 'reactive' (the thesis's reactive agent on thesis-250). --nnql.FIELD options override either"""
+    preset: Literal["generalist", "reactive", "thesis"] = "generalist"
+    """nnql starting point: 'generalist' (guided observation on the belief route, mixed map families; issue 16),
+    'reactive' (the thesis's reactive agent on thesis-250) or 'thesis' (the thesis's own run: one robot,
+    500 episodes, a new map each episode, Table 5.3; issue 19). --nnql.FIELD options override any of them"""
     backend: Optional[str] = None
     """world backend for the learner ('raycast' or 'mjx'; default: the learner config's, 'raycast')"""
     seed: int = 0
@@ -48,8 +50,9 @@ class Common:
     """replace an existing run folder of the same --run-name (its old files are removed first)"""
     fallback: bool = False
     """with --resume: if the latest checkpoint fails verification, continue from the latest earlier one that passes"""
-    chunk: int = 250
-    """update steps per jitted chunk (progress, metrics and checkpoint granularity)"""
+    chunk: Optional[int] = None
+    """update steps per jitted chunk (progress, metrics and checkpoint granularity; default 250, and 5000 with
+    --preset thesis, whose one robot makes a step cheap)"""
     checkpoint_every: int = 4
     """chunks between checkpoints (the last chunk is always saved)"""
     progress: bool = True
@@ -120,7 +123,9 @@ def _with_preset(cfg, preset: str):
     from jaxnav.learners import nnql
 
     base = nnql.train_py_defaults()
-    keep = {k: v for k, v in nnql.PRESETS[preset].items() if getattr(cfg, k) == getattr(base, k)}
+    target = nnql.NNQLConfig(**nnql.PRESETS[preset])  # the preset over the config's own defaults
+    keep = {f.name: getattr(target, f.name) for f in dataclasses.fields(cfg)
+            if getattr(cfg, f.name) == getattr(base, f.name)}
     return dataclasses.replace(cfg, **keep)
 
 
@@ -129,6 +134,8 @@ def _main(argv=None) -> int:
     from jaxnav.run import checkpoint, files
 
     checkpoint.quiet()
+    if args.chunk is None:
+        args = dataclasses.replace(args, chunk=5000 if args.algo == "nnql" and args.preset == "thesis" else 250)
     if args.chunk < 1:
         return fail(f"--chunk={args.chunk}: allowed values are integers >= 1")
     if args.checkpoint_every < 1:

@@ -9,7 +9,7 @@ success / collision / timeout with 95% Wilson intervals, SPL (against the exact 
 path length of the successful episodes, train wall time (compile and checkpoints included) and
 env steps.
 
-    python -m benchmarks.classical                       # all four, train.py defaults
+    python -m benchmarks.classical                       # all five (mc: first-visit Monte Carlo), train.py defaults
     python -m benchmarks.classical --scale 0.1 --n-maps 100 --no-save   # smoke test
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from jaxnav import evaluation
 from jaxnav.run import trainer
 from jaxnav.run.build import ALGOS
 
-DEFAULT_ALGOS = ("qlearning", "sarsa", "linear_sarsa", "nnql")
+DEFAULT_ALGOS = ("qlearning", "sarsa", "mc", "linear_sarsa", "nnql")
 
 
 def parse_args(argv=None):
@@ -112,7 +112,7 @@ def main(argv=None):
                      "Train wall time: `trainer.train` from the start (compile, map refreshes and Orbax checkpoints "
                      "included), each learner with its `python train.py --algo NAME` defaults"
                      + (f" × {args.scale} budget" if args.scale != 1.0 else "") + ". `parameters`: table entries "
-                     "(tabular), weights (linear) or network parameters (NNQL).",
+                     "(tabular, mc), weights (linear) or network parameters (NNQL).",
                      "The CPU was shared with other jobs while this ran (load average above): wall times are "
                      "inflated several-fold and the load changed between rows, so they compare only roughly."]
             common.save_results(args.name, rows, dict(meta, complete=len(rows) == len(args.algos), notes=notes), md)

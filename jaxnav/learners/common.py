@@ -20,6 +20,8 @@ from jaxnav.types import BACKENDS
 from jaxnav import exploration
 from jaxnav.checks import require_option as need
 
+NEW_MAP_SLOTS = 64  # robots given a new map per update step at most, with new_map_each_episode
+
 METRIC_KEYS = ("episodes", "successes", "collisions", "timeouts", "return_sum", "reward", "loss", "explore",
                "safe_fraction")
 
@@ -68,6 +70,12 @@ class LearnerConfig:
     shield: bool = True
     """with obs='guided': replace actions that the robot's rays and belief show unsafe by the safe
     action nearest the waypoint (jaxnav.guided, the belief planner's rule); False for the ablation"""
+    new_map_each_episode: bool = False
+    """draw a new map for a robot whenever its episode ends (thesis Alg. 5.4 line 3; False: the env's
+    auto-reset restarts it on the same map, and maps change only at `maps_refresh_every`)"""
+    max_rounds: int = 0
+    """stop after this many rounds (completed episodes / n_envs; with one robot, episodes): later update
+    steps change nothing and train.py stops at the end of that chunk (0 = run all num_updates)"""
 
     def validate_common(self) -> None:
         # Every float setting (a learner's own fields too) must be a finite float32: inf or nan
@@ -92,6 +100,7 @@ class LearnerConfig:
         need(self, self.num_updates >= 1, "num_updates", "integers >= 1")
         need(self, 0.0 <= self.gamma < 1.0, "gamma", "[0, 1)")
         need(self, self.maps_refresh_every >= 0, "maps_refresh_every", "integers >= 0")
+        need(self, self.max_rounds >= 0, "max_rounds", "integers >= 0 (0 = no limit)")
         for name in ("temperature", "temperature_min", "epsilon_min"):
             need(self, getattr(self, name) >= 0, name, ">= 0")
         need(self, 0.0 <= self.epsilon <= 1.0, "epsilon", "[0, 1]")
@@ -198,9 +207,38 @@ class ParallelEnvs:
         return rs.replace(env_state=env_state, obs=obs, key=key, ep_return=jnp.zeros_like(rs.ep_return))
 
     def step_envs(self, key, env_state, action):
-        """One ``env.step`` of every robot: (obs, env_state, reward, terminated, truncated, info)."""
+        """One ``env.step`` of every robot: (obs, env_state, reward, terminated, truncated, info).
+
+        With ``new_map_each_episode`` the robots whose episode ended restart on a new map
+        (``redraw_maps``); ``info["final_observation"]`` is still the last one on the old map."""
+        new_maps = getattr(self.config, "new_map_each_episode", False)
+        if new_maps:
+            key, k_map = jax.random.split(key)
         keys = jax.random.split(key, action.shape[0])
-        return jax.vmap(self.env.step, in_axes=(0, 0, 0, None))(keys, env_state, action, self.env_params)
+        out = jax.vmap(self.env.step, in_axes=(0, 0, 0, None))(keys, env_state, action, self.env_params)
+        if not new_maps:
+            return out
+        obs, env_state, reward, term, trunc, info = out
+        obs, env_state = self.redraw_maps(k_map, term | trunc, obs, env_state)
+        return obs, env_state, reward, term, trunc, info
+
+    def redraw_maps(self, key, done, obs, env_state):
+        """Alg. 5.4 line 3 for the robots where ``done`` [N]: a new map and episode (``env.reset``).
+
+        Only when some episode ended (``lax.cond``), and for at most ``NEW_MAP_SLOTS`` robots per step
+        (N up to that): the first ones in robot order; any beyond restart on their old map (the env's
+        auto-reset), so the map draws of a step cost as much as ``NEW_MAP_SLOTS`` resets, not N."""
+        n = done.shape[0]
+        k = min(n, NEW_MAP_SLOTS)
+
+        def redraw(args):
+            obs, st = args
+            idx = jnp.nonzero(done, size=k, fill_value=n)[0]  # n: out of bounds, dropped by the scatter
+            o_new, s_new = jax.vmap(self.env.reset, in_axes=(0, None))(jax.random.split(key, k), self.env_params)
+            put = lambda a, b: a.at[idx].set(b, mode="drop")
+            return put(obs, o_new), jax.tree.map(put, st, s_new)
+
+        return jax.lax.cond(jnp.any(done), redraw, lambda args: args, (obs, env_state))
 
     @staticmethod
     def episode_metrics(rs, reward, term, trunc, info, loss, explore, safe):
@@ -215,8 +253,23 @@ class ParallelEnvs:
         return metrics, rs.episodes + jnp.sum(done), jnp.where(done, 0.0, ep_ret)
 
     def run(self, rs, n: int):
-        """``n`` update steps in one ``lax.scan`` (the driver jits this per chunk)."""
-        return jax.lax.scan(self.step, rs, None, length=n)
+        """``n`` update steps in one ``lax.scan`` (the driver jits this per chunk). With ``max_rounds``,
+        the steps after that many rounds return the state unchanged (and zero metrics)."""
+        limit = getattr(self.config, "max_rounds", 0) * self.config.n_envs
+        if not limit:
+            return jax.lax.scan(self.step, rs, None, length=n)
+
+        def idle(rs):
+            _, m = jax.eval_shape(self.step, rs)
+            zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), m)
+            return rs, dict(zeros, explore=self.exploration_value(rs.episodes).astype(m["explore"].dtype))
+
+        return jax.lax.scan(lambda rs, _: jax.lax.cond(rs.episodes < limit, self.step, idle, rs), rs, None, length=n)
+
+    def finished(self, rs) -> bool:
+        """Whether ``max_rounds`` (if set) are done: the driver stops there (host-side check)."""
+        limit = getattr(self.config, "max_rounds", 0) * self.config.n_envs
+        return bool(limit) and int(rs.episodes) >= limit
 
 
 def chunk_plan(config: LearnerConfig, start: int, n: int, chunk: int) -> list[tuple[int, bool]]:

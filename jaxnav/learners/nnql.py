@@ -16,7 +16,7 @@ Decisions the thesis leaves open (docs/DESIGN.md):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, Optional
 
 import flax.linen as nn
 import jax
@@ -72,6 +72,14 @@ class NNQLConfig(LearnerConfig):
     """double Q-learning: online net picks a', target net values it (DQN variant)"""
     learning_starts: int = 2048
     """stored transitions before SGD starts"""
+    demos: Optional[str] = None
+    """demonstrations (.npz of jaxnav.demos) pre-filling the replay store (None: learn from scratch)"""
+    demo_ratio: float = 0.25
+    """with demos: fraction of every SGD batch drawn from the demonstrations (the rest from own data)"""
+    demo_margin: float = 0.0
+    """with demos: DQfD large-margin l on expert actions, in network units (0 = no margin term)"""
+    demo_margin_weight: float = 1.0
+    """with demos: weight of the large-margin loss"""
 
     def validate(self) -> "NNQLConfig":
         self.validate_common()
@@ -88,6 +96,15 @@ class NNQLConfig(LearnerConfig):
         need(self, self.updates_per_step >= 1, "updates_per_step", "integers >= 1")
         need(self, self.replay_capacity >= 0, "replay_capacity", "integers >= 0")
         need(self, self.target_update_every >= 1, "target_update_every", "integers >= 1")
+        need(self, 0.0 <= self.demo_ratio <= 1.0, "demo_ratio", "[0, 1]")
+        need(self, self.demo_margin >= 0.0, "demo_margin", ">= 0")
+        need(self, self.demo_margin_weight >= 0.0, "demo_margin_weight", ">= 0")
+        if self.demos is not None:
+            need(self, str(self.demos).endswith(".npz"), "demos", "None or a path to an .npz file")
+            need(self, self.replay_capacity > 0, "replay_capacity", "integers >= 1 with --demos (a replay store)")
+            need(self, self.action_set == "all8", "action_set", "'all8' with --demos (demonstrators use all 8)")
+        else:
+            need(self, self.demo_margin == 0.0, "demo_margin", "0 without --demos")
         return self
 
 
@@ -104,12 +121,28 @@ REACTIVE = dict(env="thesis-250", obs="reactive", n_envs=1024, num_updates=2500,
 # Four SGD steps per env step (a replay ratio of 8 samples per transition): the belief step costs far
 # more than an SGD step of the small network, so the extra fitting is nearly free.
 GENERALIST = dict(REACTIVE, env="mixed", obs="guided", shield=True, updates_per_step=4)
-PRESETS = {"generalist": GENERALIST, "reactive": REACTIVE}
+# The thesis's own run (issue 19), ``python train.py --preset thesis``: one robot for 500 episodes, a new
+# random map each episode (Alg. 5.4 line 3), ε-greedy 1.0 × 0.995 per episode down to 0.01, γ 0.99 and
+# SGD at a constant 0.001 (Table 5.3), the 16 → 8 → 5 network (eq. 5.9-5.17), Table 5.1's reward.
+# Alg. 5.4 lines 14-15 train on stored (input, goal) pairs: replay_targets='stored'; the batch size is
+# not given, 32 is Keras's default (Table 5.2 lists Keras); one SGD step per env step (line 15).
+# num_updates only bounds the run (500 episodes of at most max_steps = 1000 steps); max_rounds ends it.
+THESIS = dict(env="thesis-250", obs="reactive", n_envs=1, num_updates=500_000, max_rounds=500,
+              new_map_each_episode=True, maps_refresh_every=0, exploration="epsilon", epsilon=1.0,
+              epsilon_decay=0.995, epsilon_min=0.01, gamma=0.99, optimizer="sgd", lr=1e-3, lr_end=1e-3,
+              hidden=8, obs_layout="thesis16", action_set="five", reward="thesis", progress_weight=0.0,
+              replay_targets="stored", batch_size=32, learning_starts=32, updates_per_step=1)
+PRESETS = {"generalist": GENERALIST, "reactive": REACTIVE, "thesis": THESIS}
 
 
 def reactive_defaults(**overrides) -> NNQLConfig:
     """The thesis's reactive navigator of ``python train.py --preset reactive`` (``REACTIVE``)."""
     return NNQLConfig(**{**REACTIVE, **overrides})
+
+
+def thesis_defaults(**overrides) -> NNQLConfig:
+    """The thesis's own run of ``python train.py --preset thesis`` (``THESIS``)."""
+    return NNQLConfig(**{**THESIS, **overrides})
 
 
 def train_py_defaults(**overrides) -> NNQLConfig:
@@ -132,12 +165,14 @@ class QNetwork(nn.Module):
     hidden: int = 8
     activation: str = "sigmoid"
     n_actions: int = NUM_ACTIONS
+    head: str = "sigmoid"  # "logits": the raw output layer (behaviour cloning's softmax head, learners/bc.py)
 
     @nn.compact
     def __call__(self, x):
         act = nn.sigmoid if self.activation == "sigmoid" else nn.relu
         x = act(nn.Dense(self.hidden)(x))
-        return nn.sigmoid(nn.Dense(self.n_actions)(x))
+        x = nn.Dense(self.n_actions)(x)
+        return x if self.head == "logits" else nn.sigmoid(x)
 
 
 def scale_q(q_true: jax.Array) -> jax.Array:
@@ -189,6 +224,7 @@ class NNQL(ParallelEnvs):
         # constant-rate run keeps flipping between checkpoints; a decaying rate lets it settle.
         lr = optax.linear_schedule(config.lr, config.lr_end, config.num_updates * config.updates_per_step)
         self.tx = optax.adam(lr) if config.optimizer == "adam" else optax.sgd(lr)
+        self._demo = None
 
     def q_values(self, params, obs):
         """Q over the network's actions [.., 8 or 5] from the 20-value observation."""
@@ -254,7 +290,9 @@ class NNQL(ParallelEnvs):
     def _sgd_step(self, rs: RunnerState, buf, items, learn, ready, carry, k):
         """One Adam/SGD step on a replay batch (or this step's transitions); kept only once ``ready``."""
         params, opt_state = carry
-        if self.config.replay_capacity > 0:
+        if self.config.demos is not None:
+            loss_fn = self._demo_loss_fn(rs, buf, k)
+        elif self.config.replay_capacity > 0:
             batch, _ = replay.sample(buf, k, self.config.batch_size)
             loss_fn = lambda p: self._loss(p, rs.target_params, batch)
         else:  # online single-step updates
@@ -265,6 +303,58 @@ class NNQL(ParallelEnvs):
         new_params = optax.apply_updates(params, updates)
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ready, a, b), new, old)
         return (keep(new_params, params), keep(new_opt, opt_state)), loss
+
+    # -- demonstration-seeded NNQL (issue 18; the thesis's review [72], DQfD) ---------------------
+    def demo_arrays(self) -> dict:
+        """The demonstrated transitions the learner trains on (``jaxnav.demos.for_learner``: non-safe
+        steps, this learner's observation size and rewards), as device constants, read once."""
+        if self._demo is None:
+            from jaxnav import demos
+
+            n_obs = int(self.env.observation_space(self.env_params).shape[-1])
+            d = demos.for_learner(self.config.demos, self.env_params, n_obs, rewards=True)
+            self._demo = d
+        with jax.ensure_compile_time_eval():
+            return {k: jnp.asarray(v) for k, v in self._demo.items()}
+
+    def _demo_loss_fn(self, rs: RunnerState, buf, k):
+        """Loss of a batch mixing ``demo_ratio`` demonstrated rows with own replay rows.
+
+        Both parts get the eq. 5.18 TD loss (demonstrated rows always with targets from the current
+        net: they have no stored ones); own rows count only once the own store holds any. With
+        ``demo_margin`` l > 0 the DQfD large-margin term λ·mean(max_a [Q(s, a) + l·(a ≠ a_E)] − Q(s, a_E))
+        (Hester et al. 2018, eq. 2; Q in network units) is added on the demonstrated rows.
+        """
+        c = self.config
+        d = self.demo_arrays()
+        n_d = int(round(c.demo_ratio * c.batch_size))
+        n_o = c.batch_size - n_d
+        k_own, k_demo = jax.random.split(k)
+        idx = jax.random.randint(k_demo, (max(n_d, 1),), 0, d["action"].shape[0])
+        demo = replay.Replay(obs=d["obs"][idx], action=d["action"][idx], target=jnp.zeros_like(d["reward"][idx]),
+                             reward=d["reward"][idx], next_obs=d["next_obs"][idx], done=d["done"][idx],
+                             ptr=jnp.int32(0), count=jnp.int32(0))
+        own, _ = replay.sample(buf, k_own, max(n_o, 1))
+        w_own = (buf.count > 0).astype(jnp.float32) * (n_o > 0)
+        w_demo = jnp.float32(n_d > 0)
+
+        def sq(p, batch, stored):
+            q = self.q_values(p, batch.obs)
+            q_sa = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
+            y = batch.target if stored else self._targets(p, rs.target_params, batch.reward, batch.done,
+                                                          batch.next_obs, q_sa)
+            return (q_sa - jax.lax.stop_gradient(y)) ** 2, q, q_sa
+
+        def loss(p):
+            sq_o, _, _ = sq(p, own, c.replay_targets == "stored")
+            sq_d, q_d, q_e = sq(p, demo, False)
+            td = (w_own * jnp.sum(sq_o) + w_demo * jnp.sum(sq_d)) / jnp.maximum(w_own * n_o + w_demo * n_d, 1.0)
+            if c.demo_margin > 0.0:
+                l = jnp.where(jnp.arange(q_d.shape[-1])[None, :] == demo.action[:, None], 0.0, c.demo_margin)
+                td = td + w_demo * c.demo_margin_weight * jnp.mean(jnp.max(q_d + l, axis=-1) - q_e)
+            return td
+
+        return loss
 
     def _collect(self, rs: RunnerState, k_act, k_env, explore, safe):
         """Alg. 5.4 lines 10-14: act, step every robot, form the transitions and their targets."""
@@ -292,6 +382,8 @@ class NNQL(ParallelEnvs):
         if c.replay_capacity > 0:
             buf = replay.add(rs.buffer, learn, **items)
             ready = buf.count >= c.learning_starts
+            if c.demos is not None:  # the store counts as pre-filled with the demonstrations
+                ready = buf.count + self.demo_arrays()["action"].shape[0] >= c.learning_starts
         else:
             buf = rs.buffer
             ready = jnp.any(learn)

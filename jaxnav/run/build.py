@@ -10,7 +10,7 @@ import dataclasses
 
 import jaxnav
 from jaxnav.guided import GuidedEnv, SteerConfig
-from jaxnav.learners import linear_sarsa, nnql, tabular
+from jaxnav.learners import bc, irl, linear_sarsa, mc, nnql, tabular
 
 # name -> (learner class, config class, the config ``python train.py --algo NAME`` starts from)
 ALGOS = {
@@ -18,6 +18,9 @@ ALGOS = {
     "qlearning": (tabular.QLearning, tabular.TabularConfig, tabular.qlearning_defaults),
     "sarsa": (tabular.Sarsa, tabular.TabularConfig, tabular.sarsa_defaults),
     "linear_sarsa": (linear_sarsa.LinearSarsa, linear_sarsa.LinearSarsaConfig, linear_sarsa.train_py_defaults),
+    "mc": (mc.MonteCarlo, mc.MCConfig, mc.train_py_defaults),
+    "bc": (bc.BC, bc.BCConfig, bc.train_py_defaults),
+    "maxent_irl": (irl.MaxEntIRL, irl.IRLConfig, irl.train_py_defaults),
 }
 
 

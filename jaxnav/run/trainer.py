@@ -102,6 +102,12 @@ class Layout:
         self.refresh = jax.jit(algo.refresh_maps, out_shardings=sh)
 
 
+def _finished(algo, rs) -> bool:
+    """The learner's ``max_rounds`` are done (``ParallelEnvs.finished``; learners without it never are)."""
+    fn = getattr(algo, "finished", None)
+    return bool(fn(rs)) if fn is not None else False
+
+
 def _chunk_row(m, update, env_steps, wall, n_envs, dt):
     """The metrics row of a chunk (strict JSON: a non-finite loss is written as null with a note)."""
     m = jax.tree.map(np.asarray, m)
@@ -251,7 +257,7 @@ def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, c
     if resume:
         rs, meta = checkpoint.restore(ckpt_dir, layout.abstract, fallback=fallback)
         start = int(meta["update"])
-        if start >= cfg.num_updates:
+        if start >= cfg.num_updates or _finished(algo, rs):
             raise AlreadyComplete(run_dir, start)
         wall0 = float(meta.get("wall_time", 0.0))
         later = [s for s in checkpoint.complete_steps(ckpt_dir) if s > int(meta["step"])]
@@ -318,6 +324,9 @@ def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, c
                         bar.set_postfix(sps=f"{row['steps_per_s'] or 0:,.0f}",
                                         succ=f"{row['success_rate'] or 0:.2f}", explore=f"{row['explore']:.4f}")
                     if sigint.set:
+                        break
+                    if _finished(algo, rs):  # max_rounds reached: the rest of the plan would change nothing
+                        save()
                         break
                     if n_chunks % checkpoint_every == 0 or update == end:
                         save()
