@@ -7,6 +7,7 @@ writes ``benchmarks/results/{name}_{tag}.json`` and ``.md``, where ``tag`` is ``
 ``gpu-<model>`` (e.g. ``env_throughput_gpu-h100.md``), atomically (temp file, then
 ``os.replace``), so an interrupted run never leaves a half-written result.
 
+``heldout_episodes`` is the held-out evaluation of a learner or demonstrator (one episode a map).
 ``make_rollout`` is the timed loop of ``env_throughput``, ``mjx_throughput`` and ``peers``:
 ``jax.jit(lax.scan(jax.vmap(env.step)))`` with uniform random actions, per-env keys split every
 step, the observation and reward folded into a per-env checksum (so XLA cannot drop the ray
@@ -234,6 +235,20 @@ def optimal_lengths(params):
 
     return lambda maps: evaluation.optimal_lengths(maps, params)
 
+
+
+def heldout_episodes(env, params, keys, policy_of, stochastic: bool = False):
+    """The benchmarks' held-out episode: ``env.reset`` on each map key [n], then ``evaluation.rollout``
+    (keyed by ``fold_in(keys[0], 1)``, ``max_steps``) under ``policy_of(obs, state)``, the policy for the
+    reset maps (a learner's ``lambda obs, state: algo.policy(p)``, a demonstrator's ``prepare``).
+    Returns (per-robot first-episode outcomes, reset states); traceable, the caller jits."""
+    import jax
+    from jaxnav import evaluation
+
+    obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    out, _ = evaluation.rollout(env, params, policy_of(obs, st), obs, st, jax.random.fold_in(keys[0], 1),
+                                params.max_steps, stochastic=stochastic)
+    return out, st
 
 def tree_bytes(tree) -> int:
     import jax

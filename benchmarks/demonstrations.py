@@ -79,20 +79,22 @@ def main(argv=None):
     env, params = evaluators["nnql"].env, evaluators["nnql"].env_params
     keys = evaluation.heldout_keys(args.seed, args.n_maps)
 
-    def make_eval(lrn):
-        def run(p, k):
-            obs, st = jax.vmap(env.reset, in_axes=(0, None))(k, params)
-            out, _ = evaluation.rollout(env, params, lrn.policy(p), obs, st, jax.random.fold_in(k[0], 1),
-                                        params.max_steps)
-            l8 = jax.vmap(lambda m: evaluation.l8_length(m, params.resolution, params.robot_radius))(st.map)
-            return out, l8
-        return jax.jit(run)
+    def episodes_l8(k, policy_of, stochastic=False):
+        """Held-out outcomes and the L8 optimum of each map (SPL is against L8)."""
+        out, st = common.heldout_episodes(env, params, k, policy_of, stochastic)
+        return out, jax.vmap(lambda m: evaluation.l8_length(m, params.resolution, params.robot_radius))(st.map)
 
-    evals = {k: make_eval(v) for k, v in evaluators.items()}
+    def summary(out, l8):
+        out, l8 = jax.tree.map(np.asarray, (out, l8))
+        return evaluation.summarize(out, np.full(l8.shape, np.nan), l8)
+
+    def make_eval(lrn):
+        return jax.jit(lambda p, k: episodes_l8(k, lambda o, s: lrn.policy(p)))
+
+    evals = {kind: make_eval(lrn) for kind, lrn in evaluators.items()}
 
     def score(kind, p):
-        out, l8 = jax.tree.map(np.asarray, evals[kind](p, keys))
-        s = evaluation.summarize(out, np.full(l8.shape, np.nan), l8)
+        s = summary(*evals[kind](p, keys))
         return s["success"]["rate"], s["success"]["ci95"], s["spl_l8"]["mean"]
 
     rows = []
@@ -116,16 +118,7 @@ def main(argv=None):
     def score_demonstrator(demo, dcfg):
         t0 = time.time()
         prepare = dm.make_demonstrator(dcfg, env, params)
-
-        def run(k):
-            obs, st = jax.vmap(env.reset, in_axes=(0, None))(k, params)
-            out, _ = evaluation.rollout(env, params, prepare(obs, st), obs, st, jax.random.fold_in(k[0], 1),
-                                        params.max_steps, stochastic=True)
-            l8 = jax.vmap(lambda m: evaluation.l8_length(m, params.resolution, params.robot_radius))(st.map)
-            return out, l8
-
-        out, l8 = jax.tree.map(np.asarray, jax.jit(run)(keys))
-        s = evaluation.summarize(out, np.full(l8.shape, np.nan), l8)
+        s = summary(*jax.jit(lambda k: episodes_l8(k, prepare, stochastic=True))(keys))
         row = {"method": f"{demo} itself", "demonstrator": demo, "demo_episodes": 0, "demo_transitions": 0,
                "expert_success": None, "updates": 0, "env_steps": 0, "heldout_success": s["success"]["rate"],
                "success_ci95": s["success"]["ci95"], "spl_l8": s["spl_l8"]["mean"],

@@ -57,13 +57,7 @@ def main(argv=None):
     algo = make_learner("nnql", cfg)
     env, params = algo.env, algo.env_params
 
-    def greedy_eval(p, keys):
-        obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-        out, _ = evaluation.rollout(env, params, algo.policy(p), obs, st, jax.random.fold_in(keys[0], 1),
-                                    params.max_steps)
-        return out
-
-    eval_fn = jax.jit(greedy_eval)
+    eval_fn = jax.jit(lambda p, keys: common.heldout_episodes(env, params, keys, lambda o, s: algo.policy(p))[0])
     curve_keys = evaluation.heldout_keys(args.seed, args.curve_maps)
     final_keys = evaluation.heldout_keys(args.seed, args.final_maps)
 

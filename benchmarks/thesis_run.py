@@ -50,8 +50,8 @@ def episode_outcomes(m: dict, n_episodes: int) -> np.ndarray:
     """Success (1/0) of the first ``n_episodes`` training episodes in completion order (within one update
     step, robots in index order is unknown: the step's successes are spread evenly over its episodes)."""
     ep, su = np.asarray(m["episodes"]), np.asarray(m["successes"])
-    out = np.concatenate([np.full(e, s / e) for e, s in zip(ep, su) if e]) if ep.sum() else np.zeros(0)
-    return out[:n_episodes]
+    some = ep > 0
+    return np.repeat(su[some] / ep[some], ep[some])[:n_episodes]
 
 
 def ci_row(x) -> dict:
@@ -65,13 +65,7 @@ def bench(n_envs: int, seeds: int, args) -> dict:
     env, params = algo.env, algo.env_params
     init, run = jax.jit(algo.init), jax.jit(algo.run, static_argnums=1)
 
-    def greedy(p, keys):
-        obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-        out, _ = evaluation.rollout(env, params, algo.policy(p), obs, st, jax.random.fold_in(keys[0], 1),
-                                    params.max_steps)
-        return out
-
-    greedy = jax.jit(greedy)
+    greedy = jax.jit(lambda p, keys: common.heldout_episodes(env, params, keys, lambda o, s: algo.policy(p))[0])
     keys = evaluation.heldout_keys(0, args.heldout_maps)
     n_ep = args.rounds * n_envs
     per_bin, last, held, walls, steps = [], [], [], [], []

@@ -1,6 +1,5 @@
 """Demonstrations (issue 18): recording checked against a replay of the env, the file round trip and
 its errors, behaviour cloning and the demonstration-seeded NNQL loss against NumPy references."""
-import json
 import os
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from jaxnav import demos as dm
 from jaxnav.learners import bc
 from jaxnav.learners.nnql import NNQLConfig
 from jaxnav.run.build import make_learner
+from jaxnav.run.demos import env_for
 from jaxnav.types import SS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,7 +25,7 @@ SCENE = "small"  # the 32 m random-obstacle profile (the planner succeeds on all
 def vi_demos(tmp_path_factory):
     """4 'vi' episodes on the tiny scene (one recording, shared), saved to a file."""
     cfg = dm.DemoConfig(profile=SCENE, demonstrator="vi", episodes=4, seed=1)
-    env, params = dm.env_for(cfg)
+    env, params = env_for(cfg)
     d = dm.collect(cfg, env, params)
     path = dm.save(tmp_path_factory.mktemp("demos") / "vi.npz", d)
     return d, path, env, params
@@ -58,7 +58,7 @@ def test_belief_planner_demo_replays_through_the_guided_env(tmp_path):
     with ``record``'s keys, give the recorded observations and rewards; the file refuses a
     20-value learner."""
     cfg = dm.DemoConfig(profile=SCENE, demonstrator="belief_planner", obs="guided", episodes=1, seed=2)
-    env, params = dm.env_for(cfg)
+    env, params = env_for(cfg)
     d = dm.collect(cfg, env, params)
     assert d.obs_size == 21 and d.next_obs.shape[1] == 21 and d.success.all() and d.n == int(d.steps[0])
     k_maps, k_roll = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(2), dm.DEMO_STREAM))
@@ -104,6 +104,26 @@ def test_file_round_trip_and_errors(vi_demos, tmp_path):
     bad.write_bytes(b"not a zip file")
     with pytest.raises(dm.DemosError, match="corrupt or not a jaxnav demos file"):
         dm.load(bad)
+    raw = bytearray(path.read_bytes())  # damaged compressed members: zlib.error, BadZipFile, TokenError, ...
+    for off in range(40, len(raw) - 8, max(1, len(raw) // 60)):
+        hit = bytearray(raw)
+        hit[off:off + 4] = bytes(b ^ 0x5A for b in hit[off:off + 4])
+        bad.write_bytes(bytes(hit))
+        try:
+            dm.load(bad)
+        except dm.DemosError:
+            pass
+    out = tmp_path / "half.npz"
+
+    def half_written(file, **arrays):
+        Path(file).write_bytes(b"PK\x03\x04")
+        raise OSError("disk full")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(np, "savez_compressed", half_written)
+        with pytest.raises(OSError, match="disk full"):
+            dm.save(out, d)
+    assert not out.exists() and list(tmp_path.glob("half*")) == []  # nothing half-written is left
     with pytest.raises(dm.DemosError, match="observations of 20 values .* the learner takes 21"):
         dm.load(path, obs_size=21)
     with pytest.raises(dm.DemosError, match="recorded with reward='sparse', progress_weight=0.1; this learner uses "

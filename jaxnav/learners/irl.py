@@ -158,10 +158,17 @@ def objective(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int):
     return mu_e @ w - jnp.sum(rho0 * v)
 
 
-def gradient(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int, horizon: int):
-    """∇L = μ_E − μ_π (the soft policy's discounted feature counts from ρ₀)."""
+def gradient_and_objective(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int, horizon: int):
+    """(∇L = μ_E − μ_π, L(w)) from one soft VI: μ_π the soft policy's discounted feature counts from ρ₀
+    (the learner's step, one map)."""
     v, q = soft_values(phi @ w, allowed, goal, gamma, iters)
-    return mu_e - feature_counts(occupancy(rho0, soft_policy(v, q), goal, gamma, horizon), phi)
+    g = mu_e - feature_counts(occupancy(rho0, soft_policy(v, q), goal, gamma, horizon), phi)
+    return g, mu_e @ w - jnp.sum(rho0 * v)
+
+
+def gradient(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int, horizon: int):
+    """∇L = μ_E − μ_π (``gradient_and_objective``)."""
+    return gradient_and_objective(w, phi, allowed, goal, rho0, mu_e, gamma, iters, horizon)[0]
 
 
 def one_hot_policy(moves: jax.Array, allowed: jax.Array) -> jax.Array:
@@ -257,10 +264,8 @@ class MaxEntIRL(ParallelEnvs):
 
     def _grad_one(self, w, mdp: MDPs):
         c = self.config
-        v, q = soft_values(mdp.phi @ w, mdp.allowed, mdp.goal, c.irl_gamma, c.soft_iters)
-        occ = occupancy(mdp.rho0, soft_policy(v, q), mdp.goal, c.irl_gamma, c.horizon)
-        ll = mdp.mu_e @ w - jnp.sum(mdp.rho0 * v)
-        return mdp.mu_e - feature_counts(occ, mdp.phi), ll
+        return gradient_and_objective(w, mdp.phi, mdp.allowed, mdp.goal, mdp.rho0, mdp.mu_e, c.irl_gamma,
+                                      c.soft_iters, c.horizon)
 
     def step(self, rs: RunnerState, _=None):
         """One Adam ascent step on the mean log-likelihood over the maps."""

@@ -151,7 +151,8 @@ class MonteCarlo(QLearning):
                        ep_return=jnp.zeros((n,), jnp.float32), dropped=jnp.int32(0))
 
     def refresh_maps(self, rs: MCState) -> MCState:
-        """New maps (``ParallelEnvs.refresh_maps``): episode times restart at 0, so the buffers are emptied."""
+        """New maps (``ParallelEnvs.refresh_maps``, not the TD learners': MC carries no next action).
+        Episode times restart at 0, so the buffers' old entries are overwritten before they are read."""
         return ParallelEnvs.refresh_maps(self, rs)
 
     def learn_episodes(self, table, buf: EpisodeBuffer, done, t_end, beta):

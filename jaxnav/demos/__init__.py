@@ -18,7 +18,8 @@ perfect experts on every map, so demonstrations cost one jitted rollout:
   belief's waypoint by what the robot sensed, never the true map; needs ``obs="guided"``, so it runs
   on the ``guided.GuidedEnv`` the guided learners train on and records their 21-value observation;
   its actions are a function of what the robot sensed, the natural expert for a guided learner),
-  ``checkpoint`` the greedy policy of any trained learner (its network restored as eval.py does).
+  ``checkpoint`` the greedy policy of any trained learner (its network restored as eval.py does:
+  ``jaxnav.run.demos.load_learner``).
 - Safe-state rule (thesis §5.3.6): by default the demonstrator acts through the env's rule, so in
   SS the goal-seeking rule drives, as it does for the learners; the states a demonstration covers
   are then the ones a learner is asked about. ``prop`` (p_t of the state acted in) is stored so a
@@ -28,14 +29,14 @@ perfect experts on every map, so demonstrations cost one jitted rollout:
   incompatible file (another observation size) raises ``DemosError`` saying which and why.
 
 CLI: ``python -m jaxnav.demos --profile small --demonstrator vi --episodes 200 --out demos.npz``
-(``--demonstrator belief_planner --obs guided``: the guided learners' expert).
+(``--demonstrator belief_planner --obs guided``: the guided learners' expert). This package is what the
+learners read (``bc``, ``nnql``: it imports nothing of ``jaxnav.run``); building the env of a config and
+restoring a checkpoint's learner are drivers' work, in ``jaxnav.run.demos`` (its ``collect(cfg)``), and
+the CLI is ``__main__.py``.
 """
 from __future__ import annotations
 
 import json
-import sys
-import time
-import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Literal, Optional
@@ -161,7 +162,7 @@ def make_demonstrator(cfg: DemoConfig, env, params, learner=None, learner_params
     """``prepare(obs [N], state [N]) -> policy(obs, state, key) -> actions [N]`` (traceable).
 
     ``prepare`` sees the reset states (the maps) once: ``vi`` plans V on each map there.
-    ``learner``/``learner_params``: the restored learner for ``checkpoint`` (``load_learner``).
+    ``learner``/``learner_params``: the restored learner for ``checkpoint`` (``jaxnav.run.demos.load_learner``).
     """
     from jaxnav.planners import reactive
     from jaxnav.planners.vi_planner import VIPlanner
@@ -201,37 +202,9 @@ def make_demonstrator(cfg: DemoConfig, env, params, learner=None, learner_params
         # in SS the waypoint-seeking rule drives, as for the guided learners.
         return lambda obs, state: _through_rule(env, params, lambda o, s, k: act(o, s), use_rule)
     if learner is None:
-        raise ValueError("demonstrator='checkpoint' needs the restored learner (demos.load_learner)")
+        raise ValueError("demonstrator='checkpoint' needs the restored learner (jaxnav.run.demos.load_learner)")
     greedy = learner.policy(learner_params)  # the learner applies its own safe-state rule
     return lambda obs, state: (lambda o, s, k: greedy(o, s))
-
-
-def load_learner(run, step: int | None = None, profile: str | None = None):
-    """(learner, params, step) of a trained run folder (or its ``checkpoints/``), its network restored as
-    eval.py does (``trainer.make_algo`` + ``checkpoint.restore_params`` through the abstract state: only
-    the network must match, not the env-state fields of the jaxnav that wrote it); with
-    ``profile`` the learner is rebuilt on that env (same ray layout, else ``DemosError``)."""
-    from jaxnav.env import obs_size
-    from jaxnav.run import checkpoint, files, trainer
-
-    run = Path(run)
-    ckpt = run if run.name == "checkpoints" else run / "checkpoints"
-    if not ckpt.is_dir():
-        raise DemosError(f"checkpoint={str(run)!r}: no checkpoint folder {ckpt}")
-    step, meta = checkpoint.read_meta(ckpt, step)
-    algo_name, config = meta.get("algo"), meta.get("config")
-    if algo_name is None or config is None:
-        saved = files.read_json(ckpt.parent / "config.json", "run config")
-        algo_name, config = saved["algo"], saved["config"]
-    algo = trainer.make_algo(algo_name, config)
-    net, meta = checkpoint.restore_params(ckpt, trainer.abstract_state(algo), step)
-    if profile is not None and profile != algo.config.env:
-        other = trainer.make_algo(algo_name, dict(config, env=profile))
-        if obs_size(other.env_params) != obs_size(algo.env_params):
-            raise DemosError(f"profile={profile!r}: its observation size differs from the one the checkpoint's "
-                             f"policy was trained on ({algo.config.env!r})")
-        algo = other
-    return algo, net, int(meta["step"])
 
 
 # -- recording ---------------------------------------------------------------------------------
@@ -265,30 +238,14 @@ def record(env, params, prepare: Callable, n: int, key: jax.Array, max_steps: in
     return arrays
 
 
-def env_for(cfg: DemoConfig, backend: str = "raycast"):
-    """(env, params) of a recording config: the learner env its options describe (``run.build.make_env``)."""
-    from jaxnav.learners.common import LearnerConfig
-    from jaxnav.run.build import make_env
-
-    lc = LearnerConfig(env=cfg.profile, backend=backend, reward=cfg.reward, progress_weight=cfg.progress_weight,
-                       obs=cfg.obs, safe_rule=cfg.safe_rule)
-    return make_env(lc)
-
-
-def collect(cfg: DemoConfig, env=None, params=None) -> Demos:
-    """Record the demonstrations ``cfg`` describes (on ``env``/``params`` if given, else ``env_for(cfg)``)."""
+def collect(cfg: DemoConfig, env, params, learner=None, learner_params=None, meta: dict | None = None) -> Demos:
+    """Record the demonstrations ``cfg`` describes on ``env``/``params`` (``learner``/``learner_params``:
+    the restored learner of ``demonstrator='checkpoint'``; ``meta``: extra config entries). A config alone
+    (its env built, a checkpoint restored): ``jaxnav.run.demos.collect``."""
     cfg = cfg.validate()
-    if env is None:
-        env, params = env_for(cfg)
-    learner = lp = None
-    meta = {}
-    if cfg.demonstrator == "checkpoint":
-        learner, lp, step = load_learner(cfg.checkpoint, cfg.step, cfg.profile)
-        env, params = learner.env, learner.env_params
-        meta["checkpoint_step"] = step
-    prepare = make_demonstrator(cfg, env, params, learner, lp)
+    prepare = make_demonstrator(cfg, env, params, learner, learner_params)
     arrays = record(env, params, prepare, cfg.episodes, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), DEMO_STREAM))
-    config = dict(asdict(cfg), **meta, format_version=FORMAT_VERSION, obs_size=int(arrays["obs"].shape[1]),
+    config = dict(asdict(cfg), **(meta or {}), format_version=FORMAT_VERSION, obs_size=int(arrays["obs"].shape[1]),
                   env_reward=str(params.reward), env_progress_weight=float(params.progress_weight),
                   env_safe_rule=bool(params.safe_rule), max_steps=int(params.max_steps))
     return Demos(**arrays, config=config)
@@ -303,8 +260,12 @@ def save(path, demos: Demos) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: getattr(demos, k) for k in ARRAYS + EPISODE_ARRAYS}
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **arrays, config=np.array(json.dumps(demos.config)))
-    tmp.replace(path)
+    try:  # a file at ``path`` is whole or absent: written beside it, renamed only when complete
+        np.savez_compressed(tmp, **arrays, config=np.array(json.dumps(demos.config)))
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -318,7 +279,9 @@ def load(path, obs_size: int | None = None) -> Demos:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
         config = json.loads(str(data.pop("config")))
-    except (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError) as e:
+        if not isinstance(config, dict):
+            raise ValueError(f"its config is a {type(config).__name__}, not a JSON object")
+    except Exception as e:  # a damaged zip fails in many ways: BadZipFile, zlib.error, EOFError, TokenError, ...
         raise DemosError(f"demos file {path} is corrupt or not a jaxnav demos file ({type(e).__name__}: "
                          f"{str(e)[:120]})") from None
     missing = [k for k in ARRAYS + EPISODE_ARRAYS if k not in data]
@@ -361,31 +324,3 @@ def summary(demos: Demos) -> str:
     return (f"{c['demonstrator']} on {c['profile']}: {demos.success.shape[0]} episodes, {demos.n} transitions "
             f"({int(np.sum(demos.prop != SS))} non-safe), success {100 * demos.success.mean():.1f}%, "
             f"collision {100 * demos.collision.mean():.1f}%")
-
-
-@dataclass(frozen=True)
-class _Cli:
-    """Record demonstrations into an .npz file (jaxnav.demos)."""
-
-    out: Path = Path("demos.npz")
-    """file to write"""
-    demo: DemoConfig = DemoConfig()
-
-
-def main(argv=None) -> int:
-    import tyro
-
-    args = tyro.cli(_Cli, args=argv, config=(tyro.conf.OmitArgPrefixes,))
-    try:
-        t0 = time.time()
-        d = collect(args.demo)
-        path = save(args.out, d)
-    except (DemosError, ValueError, OSError) as e:
-        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
-        return 2
-    print(f"{summary(d)}; recorded in {time.time() - t0:.1f} s -> {path}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
