@@ -44,6 +44,8 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.generalization", description=__doc__.split("\n\n")[0])
     p.add_argument("--run", type=Path, nargs="*", default=[],
                    help="train.py run folders whose latest checkpoints are evaluated (method 'learner')")
+    p.add_argument("--step", type=int, default=None,
+                   help="checkpoint step of every --run (default: the latest complete one)")
     p.add_argument("--variant", nargs="*", default=[""],
                    help="evaluation-time config overrides of each run, one row each: '' (as trained), "
                         "'shield=false', 'obs=reactive,shield=false', ... (the ablations)")
@@ -72,7 +74,7 @@ def main(argv=None):
 
     trained = []
     for run in args.run if "learner" in args.methods else []:
-        step, meta = checkpoint.read_meta(run / "checkpoints")
+        step, meta = checkpoint.read_meta(run / "checkpoints", args.step)
         algo0 = make_learner(meta["algo"], meta["config"])
         net, _ = checkpoint.restore_params(run / "checkpoints", trainer.abstract_state(algo0), step)
         trained.append((meta, net))
@@ -93,7 +95,9 @@ def main(argv=None):
                 algo = make_learner(meta["algo"], cfg)
                 res, _ = evaluation.evaluate_policy(algo.env, algo.env_params, algo.policy(net), keys, args.maps, spl=spl)
                 obs = cfg.get("obs", "reactive")
-                name = f"{meta['algo']} {obs} (trained on {meta['config']['env']})" + (f" [{variant}]" if variant else "")
+                name = (f"{meta['algo']} {obs} (trained on {meta['config']['env']}"
+                        + (f", step {meta['step']}" if args.step is not None else "") + ")"
+                        + (f" [{variant}]" if variant else ""))
             elif method == "belief_planner":
                 benv = belief.BeliefEnv(env, params=params)
                 res, _ = evaluation.evaluate_policy(benv, params, belief_planner.make_policy(benv, params), keys, args.maps,

@@ -63,6 +63,9 @@ class SteerConfig:
     """clearance (m, rim) the swept step keeps from the belief's occupied cells"""
     turn_tiebreak: float = 0.05
     """metres of score per radian of turn (prefers straight moves on ties)"""
+    object_lead: float = 2.0
+    """steps of a moving disc's motion (``EnvParams.disc_speed`` m each) by which its readings count
+    nearer in the safety test (0: as read; no effect where discs stand still)"""
     no_return: bool = True
     """refuse an action whose predicted pose is within half a step of where the robot was one step
     ago (the undo of the last step: a forward step after a backward one, or the reverse), unless no
@@ -76,6 +79,7 @@ class SteerConfig:
         need(self.safety_steps > 0, "safety_steps", "> 0")
         need(self.belief_margin >= 0, "belief_margin", ">= 0")
         need(self.turn_tiebreak >= 0, "turn_tiebreak", ">= 0")
+        need(self.object_lead >= 0, "object_lead", ">= 0 (steps)")
         return self
 
 
@@ -109,11 +113,19 @@ def sensed_safe(benv: bl.BeliefEnv, obs: jax.Array, state, params: EnvParams, cf
     Safe: the swept step keeps ``safety_distance`` (m, rim) from every point this step's rays hit
     (``world.step_clearance`` over ``safety_steps`` step lengths) and ``belief_margin`` from every
     cell the belief holds occupied (the memory of earlier rays: what lies between this step's
-    rays, e.g. a wall's end face). The map's true clearance and grid are never read."""
+    rays, e.g. a wall's end face). A reading labelled an object (not a wall, U_t) counts
+    ``object_lead`` x ``EnvParams.disc_speed`` nearer: a moving disc may close in while the robot
+    steps (the bound on the discs' speed is a design parameter the robot knows, as its own step
+    length). The map's true clearance and grid are never read."""
     pos, theta = state.env.pos, state.env.theta
     heading = world.wrap_angle(theta + world.TURNS)
     nxt = pos[None, :] + (world.STEP_SIGN * params.step_length)[:, None] * geometry.unit(heading)  # [8, 2]
-    room = world.step_clearance(obs[:NUM_RAYS] * params.max_range, params, cfg.safety_steps)  # [8]
+    d = obs[:NUM_RAYS] * params.max_range
+    if cfg.object_lead > 0:  # a moving disc may come this much closer: its readings count nearer
+        wall = obs[NUM_RAYS + 2:2 * NUM_RAYS + 2] > 0.5  # U_t: the hit is a wall (eq. 5.13)
+        lead = jnp.where(wall | (d >= params.max_range * (1.0 - 1e-4)), 0.0, params.disc_speed * cfg.object_lead)
+        d = jnp.maximum(d - lead, 0.0)
+    room = world.step_clearance(d, params, cfg.safety_steps)  # [8]
     mem = jax.vmap(lambda q: belief_blocked(benv, state, pos, q, params.robot_radius + cfg.belief_margin))(nxt)
     return (room >= cfg.safety_distance) & ~mem, room, nxt
 

@@ -331,3 +331,26 @@ def test_stall_detector_hands_a_limit_cycle_to_the_planner_and_lets_go():
     learner = ACTION_NAMES.index("L30") if planner != ACTION_NAMES.index("L30") else ACTION_NAMES.index("R30")
     assert int(genv2.apply_safe_rule(s, jnp.int32(learner), params, obs)) == learner  # safe: the learner's
     assert int(genv2.apply_safe_rule(rec, jnp.int32(learner), params, obs)) == planner  # recovering: the planner's
+
+
+def test_shield_counts_a_moving_objects_reading_nearer_by_its_lead():
+    """SteerConfig.object_lead on a hand-worked case: one reading straight ahead at d = 2.0 m from
+    the rim, every other ray free. The forward step's swept clearance over 1.5 step lengths is
+    d - 1.5 = 0.5 m >= 0.25 m (safe). Labelled an object with discs moving 0.3 m a step, the
+    reading counts 2 x 0.3 m nearer: 1.4 - 1.5 < 0.25 (refused). A wall, or discs standing still,
+    keep it safe."""
+    from jaxnav.guided import sensed_safe
+
+    genv, env, params = genv_of()
+    obs, s = genv.reset_episode(jax.random.PRNGKey(0), l_map(), helpers.no_discs(), jnp.float32(0.0), params)
+    assert params.step_length == 1.0 and genv.shield.safety_steps == 1.5 and genv.shield.object_lead == 2.0
+    fwd = ACTION_NAMES.index("F")
+
+    def forward_safe(wall: bool, speed: float) -> bool:
+        o = jnp.ones_like(obs).at[0].set(2.0 / params.max_range).at[NUM_RAYS + 2:2 * NUM_RAYS + 2].set(0.0)
+        o = o.at[NUM_RAYS + 2].set(1.0 if wall else 0.0)
+        safe, room, _ = sensed_safe(genv, o, s, params.replace(disc_speed=speed), genv.shield)
+        return bool(safe[fwd])
+
+    assert forward_safe(wall=True, speed=0.3) and forward_safe(wall=False, speed=0.0)
+    assert not forward_safe(wall=False, speed=0.3)
