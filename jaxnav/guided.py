@@ -169,11 +169,13 @@ class GuidedEnv(bl.BeliefEnv):
     module docstring). ``GuidedEnv(env, cfg=BeliefConfig(), plan=PlanConfig(), params=None)``."""
 
     def __init__(self, env: NavEnv, cfg: bl.BeliefConfig = bl.BeliefConfig(), plan: bl.PlanConfig = bl.PlanConfig(),
-                 params: EnvParams | None = None, shield: SteerConfig | None = SteerConfig(), aim: str = "waypoint"):
+                 params: EnvParams | None = None, shield: SteerConfig | None = SteerConfig(), aim: str = "waypoint",
+                 bearing: bool = False):
         if aim not in ("waypoint", "goal"):
             raise ValueError(f"GuidedEnv aim={aim!r}: allowed values are 'waypoint', 'goal'")
         self.shield = shield.validate() if shield is not None else None
         self.aim = aim
+        self.bearing = bool(bearing)
         if plan is None:
             raise ValueError("GuidedEnv needs a route belief: plan=PlanConfig() (allowed values: a PlanConfig)")
         super().__init__(env, cfg, plan, params)
@@ -181,7 +183,7 @@ class GuidedEnv(bl.BeliefEnv):
         self.name = getattr(env, "name", "custom") + "+guided"
 
     def observation_space(self, params: EnvParams | None = None) -> Box:
-        return Box(0.0, 1.0, (GUIDED_OBS_SIZE,))
+        return Box(0.0, 1.0, (GUIDED_OBS_SIZE + 2 * self.bearing,))
 
     # -- the observation ----------------------------------------------------------------------
     def guide(self, obs: jax.Array, pos, theta, es: EnvState, plan: bl.PlanState, target, params: EnvParams):
@@ -196,13 +198,17 @@ class GuidedEnv(bl.BeliefEnv):
         v = target_sector(pos, theta, wp)
         lay = self.layout(es.map.shape)
         route = route_remaining(plan, pos, target, lay, self.geo.resolution)
-        return jnp.concatenate([
+        parts = [
             obs[:NUM_RAYS],
             (v.astype(jnp.float32) / (NUM_RAYS - 1))[None],
             visible.astype(jnp.float32)[None],
             obs[NUM_RAYS + 2:OBS_SIZE],
             jnp.minimum(route / ROUTE_SCALE, 1.0)[None],
-        ])
+        ]
+        if self.bearing:  # the relative bearing, mapped from [-1, 1] into the Box's [0, 1]
+            rel = jnp.arctan2(delta[1], delta[0]) - theta
+            parts.append(0.5 * (1.0 + jnp.stack([jnp.sin(rel), jnp.cos(rel)])))
+        return jnp.concatenate(parts)
 
     def _guided_start(self, obs, es: EnvState, params: EnvParams):
         obs, state = self._start(obs, es)

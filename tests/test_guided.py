@@ -354,3 +354,24 @@ def test_shield_counts_a_moving_objects_reading_nearer_by_its_lead():
 
     assert forward_safe(wall=True, speed=0.3) and forward_safe(wall=False, speed=0.0)
     assert not forward_safe(wall=False, speed=0.3)
+
+
+def test_bearing_option_appends_the_relative_bearing_of_the_waypoint():
+    """``bearing=True`` (``--nnql.bearing``): the 21 guided values unchanged, then (1 + sin, 1 + cos)/2
+    of the waypoint's bearing relative to the heading, against math.atan2 on a hand-set pose:
+    robot at (6.5, 8.5) heading 0.3 rad, waypoint at (9.5, 12.5) (bearing atan2(4, 3))."""
+    from jaxnav import belief as bl
+
+    genv, env, params = genv_of()
+    gb = GuidedEnv(env, params=params, bearing=True)
+    assert gb.observation_space(params).shape == (GUIDED_OBS_SIZE + 2,)
+    s = _state_at(env, params, (6.5, 8.5), 0.3)
+    lay = genv.layout(s.map.shape)
+    p = bl.PlanState(flags=None, obj_t=None, field=jnp.zeros((lay.hc, lay.wc), jnp.int16),
+                     target=jnp.asarray(s.target), waypoint=jnp.array([9.5, 12.5], jnp.float32))
+    plain = env.observation(jax.random.key(0), s, params)
+    o21 = np.asarray(genv.guide(plain, s.pos, s.theta, s, p, s.target, params))
+    o23 = np.asarray(gb.guide(plain, s.pos, s.theta, s, p, s.target, params))
+    rel = math.atan2(4.0, 3.0) - 0.3
+    np.testing.assert_allclose(o23[:GUIDED_OBS_SIZE], o21, atol=1e-6)
+    np.testing.assert_allclose(o23[GUIDED_OBS_SIZE:], [0.5 * (1 + math.sin(rel)), 0.5 * (1 + math.cos(rel))], atol=1e-5)

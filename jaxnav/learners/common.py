@@ -67,6 +67,9 @@ class LearnerConfig:
     route's waypoint, plus the remaining route; jaxnav.guided)"""
     guide_to: Literal["waypoint", "goal"] = "waypoint"
     """with obs='guided': what V/I point at; 'goal' is the ablation that hides the waypoint from the policy"""
+    bearing: bool = False
+    """with obs='guided': also the sine and cosine of the waypoint's bearing relative to the heading
+    (23 values; V_t alone gives it to a 40 deg sector, and a policy zig-zags inside the sector)"""
     shield: bool = True
     """with obs='guided': replace actions that the robot's rays and belief show unsafe by the safe
     action nearest the waypoint (jaxnav.guided, the belief planner's rule); False for the ablation"""

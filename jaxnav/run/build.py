@@ -33,7 +33,7 @@ def make_env(config, env_overrides: dict | None = None):
         params = params.replace(safe_rule=False)
     if getattr(config, "obs", "reactive") == "guided":
         env = GuidedEnv(env, params=params, shield=SteerConfig() if getattr(config, "shield", True) else None,
-                        aim=getattr(config, "guide_to", "waypoint"))
+                        aim=getattr(config, "guide_to", "waypoint"), bearing=getattr(config, "bearing", False))
     return env, params
 
 
