@@ -238,6 +238,16 @@ def test_train_py_defaults_are_the_guided_generalist_and_eval_py_applies_them(tm
     assert abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
 
 
+@functools.lru_cache(maxsize=None)
+def reset_at(x: float, y: float):
+    """(obs, BeliefState) of the default guided env's episode on the L map from (x, y), facing east
+    (one jitted reset shared by the shield tests)."""
+    genv, env, params = genv_of()
+    m = l_map().replace(start=jnp.array([x, y], jnp.float32))
+    return jax.jit(lambda m: genv.reset_episode(jax.random.PRNGKey(0), m, helpers.no_discs(), jnp.float32(0.0),
+                                                params))(m)
+
+
 def test_shield_treats_a_never_observed_cell_beside_an_occupied_one_as_occupied():
     """guided.belief_blocked on a hand-made belief: occupied cell (10, 10), its east neighbour
     (10, 11) never observed, its west neighbour (10, 9) observed free, and an unknown cell (10, 14)
@@ -246,7 +256,7 @@ def test_shield_treats_a_never_observed_cell_beside_an_occupied_one_as_occupied(
     from jaxnav.guided import belief_blocked
 
     genv, env, params = genv_of()
-    _, s = genv.reset_episode(jax.random.PRNGKey(0), l_map(), helpers.no_discs(), jnp.float32(0.0), params)
+    _, s = reset_at(6.5, 8.5)
     b, a = s.belief, genv.layout(s.env.map.shape).apron
     static = jnp.full_like(b.static, -40).at[10 + a, 10 + a].set(80).at[10 + a, 11 + a].set(0)
     static = static.at[10 + a, 14 + a].set(0)
@@ -270,8 +280,7 @@ def test_shield_refuses_the_undo_of_the_last_step_unless_nothing_else_is_safe():
     from jaxnav.guided import SteerConfig, sensed_safe
 
     genv, env, params = genv_of()
-    m = l_map().replace(start=jnp.array([6.5, 13.5], jnp.float32))
-    obs, s = genv.reset_episode(jax.random.PRNGKey(0), m, helpers.no_discs(), jnp.float32(0.0), params)
+    obs, s = reset_at(6.5, 13.5)
     assert int(s.env.prop) != SS
     back = ACTION_NAMES.index("B")
     assert np.isinf(np.asarray(s.plan.last_pos)).all()  # an episode starts with no memory
@@ -299,7 +308,7 @@ def test_stall_detector_hands_a_limit_cycle_to_the_planner_and_lets_go():
     genv, env, params = genv_of()
     pc = dataclasses.replace(genv.plan_cfg, stall_steps=5, recover_steps=3)
     genv2 = GuidedEnv(env, params=params, plan=pc)
-    obs, s = genv2.reset_episode(jax.random.PRNGKey(0), l_map(), helpers.no_discs(), jnp.float32(0.0), params)
+    obs, s = reset_at(6.5, 8.5)  # the default env's reset: the same state layout
     track = jax.jit(lambda p, a, b, d: genv2._track(p, a, b, d))
 
     def reference(path, done):
@@ -323,8 +332,7 @@ def test_stall_detector_hands_a_limit_cycle_to_the_planner_and_lets_go():
             got.append(int(p.recover))
         assert got == reference(path, done)
     assert max(reference(swing, [False] * 16)) == 3 and max(reference(line, [False] * 16)) == 0
-    m = l_map().replace(start=jnp.array([6.5, 13.5], jnp.float32))  # below the wall: not the safe state
-    obs, s = genv2.reset_episode(jax.random.PRNGKey(0), m, helpers.no_discs(), jnp.float32(0.0), params)
+    obs, s = reset_at(6.5, 13.5)  # below the wall: not the safe state
     assert int(s.env.prop) != SS
     rec = s.replace(plan=s.plan.replace(recover=jnp.int32(2)))
     planner = int(steer(genv2, obs, rec, params, genv2.shield))
@@ -342,7 +350,7 @@ def test_shield_counts_a_moving_objects_reading_nearer_by_its_lead():
     from jaxnav.guided import sensed_safe
 
     genv, env, params = genv_of()
-    obs, s = genv.reset_episode(jax.random.PRNGKey(0), l_map(), helpers.no_discs(), jnp.float32(0.0), params)
+    obs, s = reset_at(6.5, 8.5)
     assert params.step_length == 1.0 and genv.shield.safety_steps == 1.5 and genv.shield.object_lead == 2.0
     fwd = ACTION_NAMES.index("F")
 
