@@ -164,7 +164,7 @@ def test_guided_config_builds_the_guided_env_and_nnql_trains_on_21_inputs():
                           replay_capacity=64, reward="sparse", progress_weight=0.1)
     algo = build.make_learner("nnql", cfg)
     assert isinstance(algo.env, GuidedEnv)
-    rs = algo.init(jax.random.key(0))
+    rs = jax.eval_shape(algo.init, jax.random.key(0))  # shapes of the traced init (no run needed)
     assert rs.obs.shape == (4, 21) and rs.buffer.obs.shape[-1] == 21
     assert rs.params["params"]["Dense_0"]["kernel"].shape[0] == 21
     with pytest.raises(ValueError, match="obs"):
