@@ -11,7 +11,7 @@ against L8 (the 8-connected grid optimum; the exact L* is skipped to keep the ru
     python -m benchmarks.demonstrations --env thesis-250 --n-envs 1024 --nnql-updates 2500 --episodes 0 10 50 200 1000
 
 ``--obs guided`` trains the guided learners (NNQL from the generalist preset, ``nnql.GENERALIST``:
-21-value observation toward the belief route's waypoint, the shield, 4 SGD steps per env step; BC
+23-value observation toward the belief route's waypoint (with its relative bearing), the shield, 4 SGD steps per env step; BC
 on the same observation) and takes the ``belief_planner`` demonstrator, whose actions follow from
 what the robot sensed (``vi`` sees the whole map); ``--score-demonstrator`` adds the
 demonstrator's own held-out row:
@@ -44,7 +44,7 @@ def parse_args(argv=None):
     p.add_argument("--env", default="small")
     p.add_argument("--episodes", type=int, nargs="+", default=[0, 10, 50, 200])
     p.add_argument("--obs", default="reactive", choices=["reactive", "guided"],
-                   help="observation layout: 'reactive' (20 values, the reactive preset) or 'guided' (21, the generalist preset)")
+                   help="observation layout: 'reactive' (20 values, the reactive preset) or 'guided' (23 with the bearing, the generalist preset)")
     p.add_argument("--demonstrators", nargs="+", default=None, choices=["vi", "vi_noisy", "thermal", "belief_planner"],
                    help="default: vi vi_noisy (reactive), belief_planner (guided)")
     p.add_argument("--updates-per-step", type=int, default=None, help="NNQL SGD steps per env step (default: the preset's)")
@@ -71,7 +71,7 @@ def main(argv=None):
     extra = {} if args.updates_per_step is None else {"updates_per_step": args.updates_per_step}
     nnql_cfg = preset(env=args.env, n_envs=args.n_envs, num_updates=args.nnql_updates, batch_size=256,
                       replay_capacity=50_000, learning_starts=256, maps_refresh_every=0, **extra)
-    bc_cfg = bc.BCConfig(env=args.env, obs=args.obs, n_envs=8, num_updates=args.bc_updates, reward=nnql_cfg.reward,
+    bc_cfg = bc.BCConfig(env=args.env, obs=args.obs, bearing=nnql_cfg.bearing, n_envs=8, num_updates=args.bc_updates, reward=nnql_cfg.reward,
                          progress_weight=nnql_cfg.progress_weight, hidden=nnql_cfg.hidden)
     # One learner of each kind evaluates every row (the policy does not depend on the demonstrations),
     # so the evaluation compiles once per kind.
@@ -130,7 +130,8 @@ def main(argv=None):
         add("nnql (scratch)", "-", 0, 0, "nnql", nnql_cfg)
     for demo in args.demonstrators:
         dcfg = dm.DemoConfig(profile=args.env, demonstrator=demo, episodes=most, seed=args.seed, epsilon=args.epsilon,
-                             obs=args.obs, reward=nnql_cfg.reward, progress_weight=nnql_cfg.progress_weight)
+                             obs=args.obs, bearing=nnql_cfg.bearing, reward=nnql_cfg.reward,
+                             progress_weight=nnql_cfg.progress_weight)
         if args.score_demonstrator:
             score_demonstrator(demo, dcfg)
         t0 = time.time()

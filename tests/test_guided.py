@@ -229,7 +229,7 @@ def test_train_py_defaults_are_the_guided_generalist_and_eval_py_applies_them(tm
                        env=env, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr
     cfg = json.loads((tmp_path / "g" / "config.json").read_text())["config"]
-    assert (cfg["obs"], cfg["shield"], cfg["updates_per_step"]) == ("guided", True, 4)
+    assert (cfg["obs"], cfg["shield"], cfg["bearing"], cfg["updates_per_step"]) == ("guided", True, True, 4)
     p = subprocess.run([sys.executable, "eval.py", str(tmp_path / "g"), "--n-maps", "2", "--batch", "2",
                         "--no-round-trip", "--env", "scene:scenes/tiny.txt", "--json", "--out", str(tmp_path / "ev")],
                        cwd=root, env=env, capture_output=True, text=True, timeout=900)

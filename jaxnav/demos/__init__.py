@@ -81,6 +81,8 @@ class DemoConfig:
     """the env's safe-state rule drives in SS (thesis §5.3.6), as for the learners"""
     obs: Literal["reactive", "guided"] = "reactive"
     """observation layout (a learner's 'obs' option)"""
+    bearing: bool = False
+    """with obs='guided': the waypoint's relative bearing too (a learner's 'bearing' option; 23 values)"""
     reward: Literal["thesis", "sparse"] = "sparse"
     """reward recorded (Table 5.1 'thesis', or 'sparse' +1/-1): a learner that uses the rewards must match"""
     progress_weight: float = 0.1

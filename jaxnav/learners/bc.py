@@ -131,7 +131,7 @@ class BC(ParallelEnvs):
             else:
                 cfg = dm.DemoConfig(profile=c.env, demonstrator=self.demonstrator(), episodes=c.demo_episodes,
                                     seed=c.demo_seed,
-                                    safe_rule=c.safe_rule, obs=c.obs, reward=c.reward,
+                                    safe_rule=c.safe_rule, obs=c.obs, bearing=c.bearing, reward=c.reward,
                                     progress_weight=c.progress_weight)
                 with jax.ensure_compile_time_eval():
                     d = dm.collect(cfg, self.env, p)

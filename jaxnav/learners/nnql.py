@@ -117,10 +117,11 @@ class NNQLConfig(LearnerConfig):
 REACTIVE = dict(env="thesis-250", obs="reactive", n_envs=1024, num_updates=2500, batch_size=2048,
                 maps_refresh_every=1000, reward="sparse", progress_weight=0.1, hidden=64)
 # The generalist (issue 16), ``python train.py`` with no flags: the reactive settings with the guided
-# observation (V/I toward the belief route's waypoint, the shield) on the mixed families.
+# observation (V/I toward the belief route's waypoint, plus the waypoint's exact relative bearing, the
+# shield) on the mixed families.
 # Four SGD steps per env step (a replay ratio of 8 samples per transition): the belief step costs far
 # more than an SGD step of the small network, so the extra fitting is nearly free.
-GENERALIST = dict(REACTIVE, env="mixed", obs="guided", shield=True, updates_per_step=4)
+GENERALIST = dict(REACTIVE, env="mixed", obs="guided", shield=True, bearing=True, updates_per_step=4)
 # The thesis's own run (issue 19), ``python train.py --preset thesis``: one robot for 500 episodes, a new
 # random map each episode (Alg. 5.4 line 3), ε-greedy 1.0 × 0.995 per episode down to 0.01, γ 0.99 and
 # SGD at a constant 0.001 (Table 5.3), the 16 → 8 → 5 network (eq. 5.9-5.17), Table 5.1's reward.

@@ -18,7 +18,7 @@ from jaxnav.run.build import make_env
 def env_for(cfg: dm.DemoConfig, backend: str = "raycast"):
     """(env, params) of a recording config: the learner env its options describe (``run.build.make_env``)."""
     lc = LearnerConfig(env=cfg.profile, backend=backend, reward=cfg.reward, progress_weight=cfg.progress_weight,
-                       obs=cfg.obs, safe_rule=cfg.safe_rule)
+                       obs=cfg.obs, bearing=cfg.bearing, safe_rule=cfg.safe_rule)
     return make_env(lc)
 
 
