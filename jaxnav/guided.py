@@ -11,7 +11,9 @@ point of the belief path within ``lookahead`` in line of sight on the belief, wi
   then the remaining route length on the belief, ``|w - p| + V(w)`` (V the coarse distance
   field at the waypoint's cell; 0 at the goal), divided by ``ROUTE_SCALE`` and clipped to 1.
   The first 20 values keep eq. 5.13's layout, so the tabular and linear learners' features read
-  them unchanged; NNQL takes all 21.
+  them unchanged; NNQL takes all 21. With ``bearing=True`` (``LearnerConfig.bearing``; the
+  generalist's default) two more: (1 + sin, 1 + cos) / 2 of the waypoint's bearing relative to the
+  heading (23 values): V_t gives it only to a 40 deg sector, and the network zig-zagged inside it.
 - **Progress reward** (``EnvParams.progress_weight`` per step length): potential-based on the
   route belief *before* this step's update, ``Phi_t(s_t) - Phi_t(s_{t+1})`` with
   ``Phi_t(s) = |s - w_t| + C_t`` (the route through the current waypoint ``w_t``; ``C_t``, its
