@@ -1,11 +1,19 @@
 """``python train.py --preset thesis`` (issue 19): the preset's fields, a new map at every episode end
 (Alg. 5.4 line 3) and the stop after ``max_rounds`` episodes; the options' defaults change nothing."""
+import importlib.util
+import sys
+from pathlib import Path
+
 import jax
 import numpy as np
 
-import train
 from jaxnav.learners import nnql
 from jaxnav.run.build import make_learner
+
+# train.py is a script beside the package, not a module on the path (CI runs plain ``pytest``)
+_spec = importlib.util.spec_from_file_location("_jaxnav_train_cli_preset", Path(__file__).resolve().parents[1] / "train.py")
+train = sys.modules[_spec.name] = importlib.util.module_from_spec(_spec)  # dataclasses look the module up
+_spec.loader.exec_module(train)
 
 
 def test_preset_resolves_to_the_thesis_run():
