@@ -300,8 +300,9 @@ def _restore_params_step(d: Path, abstract_state: Any, step: int, warn: Callable
     want_paths = [".params" + p for p in leaf_paths(abstract)]
     stored = {want.get("path"): key for key, want in sums.items()}
     one = _one_device()
-    target = {key: jax.ShapeDtypeStruct(tuple(w["shape"]), np.dtype(w["dtype"]), sharding=one)
-              for key, w in sums.items() if str(w.get("path", "")).startswith(".params")}
+    full_target = {key: jax.ShapeDtypeStruct(tuple(w["shape"]), np.dtype(w["dtype"]), sharding=one)
+                   for key, w in sums.items()}
+    target = {key: t for key, t in full_target.items() if str(sums[key].get("path", "")).startswith(".params")}
     for path, x in zip(want_paths, leaves):
         if x.size == 0:
             continue
@@ -318,8 +319,6 @@ def _restore_params_step(d: Path, abstract_state: Any, step: int, warn: Callable
         extra = sorted(set(sums[k]["path"] for k in target) - set(want_paths))
         raise CheckpointError(f"checkpoint step {step} ({d / str(step)}) does not match this config's network: "
                               f"arrays {extra[:3]} have no place in it")
-    full_target = {key: jax.ShapeDtypeStruct(tuple(w["shape"]), np.dtype(w["dtype"]), sharding=one)
-                   for key, w in sums.items()}
     items = _read_items(d, step, meta, full_target, [w.get("path", "") for w in sums.values()])
     full = [items[stored[p]] if x.size > 0 else jax.numpy.zeros(x.shape, x.dtype) for p, x in zip(want_paths, leaves)]
     return jax.tree.unflatten(treedef, full), meta
