@@ -124,6 +124,12 @@ def main(argv=None):
             rows.append(row)
             print(f"{fam:12s} {name:40s} success {100 * row['success']:5.1f}%  collision {100 * row['collision']:5.1f}%  "
                   f"SPL {row['spl']:.3f}  ({row['wall_s']} s)", flush=True)
+        if common.wants_files(args) and fam != args.families[-1]:
+            _save(args, argv, rows, quiet=True)  # after every family: a run cut short keeps what it measured
+    return _save(args, argv, rows)
+
+
+def _save(args, argv, rows, quiet: bool = False):
     lines = ["| family | max_steps | method | success | collision | timeout | SPL | SPL (L8) | path / L* | paths < L* |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -132,14 +138,17 @@ def main(argv=None):
                      f"{100 * hi:.1f}] | {100 * r['collision']:.1f}% | {100 * r['timeout']:.1f}% | {r['spl']:.3f} | {r['spl_l8']:.3f} | "
                      f"{r['path_over_optimum']:.2f} | {r['shorter_than_optimum']} |")
     table = "\n".join(lines)
-    print(table)
+    if not quiet:
+        print(table)
     if common.wants_files(args):
         meta = {"command": common.command("generalization", argv), "machine": common.describe(),
                 "loadavg_at_end": common.loadavg(),
                 "notes": [f"{args.maps} held-out maps per family (`evaluation.heldout_keys({args.seed})`), one episode "
                           "each; each family's own max_steps; SPL against the exact optimum L*; path / L* over "
                           "successful episodes (mean path / mean L*)."]}
-        print(common.save_results(args.name, rows, meta, table, results_dir=args.results_dir))
+        saved = common.save_results(args.name, rows, meta, table, results_dir=args.results_dir)
+        if not quiet:
+            print(saved)
     return rows
 
 

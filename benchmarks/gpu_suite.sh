@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -81,6 +81,23 @@ for s in "${steps[@]}"; do
         --maps ${MAPS16:-200} --name generalization_issue16b
       if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*belief_path_stats* \
         benchmarks/results/*issue16b* "$OUT/results/" 2>/dev/null; fi ;;
+    issue16c)  # this round: the belief step beside the plain one (thesis-250 and the mixed training
+      # batch); the default run (python train.py) timed on the card; and 1,000 held-out maps per family
+      # for the checkpoint given as CKPT16 (default: the README's CPU-trained one, carried) and the
+      # belief planner, hardest families first, saved after every family
+      R16=${RUNS16:-/tmp/runs16c}
+      for prof in thesis-250 mixed; do
+        run 80 python3 -m benchmarks.env_throughput --profile "$prof" --raycast boxes --wrap none guided \
+          --n-envs 4096 16384 65536 --steps 50 --repeats 2 --map-pool 4096 --name "env_throughput_issue16c_$prof"
+      done
+      start=$SECONDS
+      run 170 python3 train.py --runs-dir "$R16" --run-name generalist --overwrite --no-progress
+      echo "=== python train.py wall s (process, with imports and compile): $((SECONDS - start))"
+      cp "$R16"/generalist/metrics.jsonl benchmarks/results/issue16c_train_metrics_gpu.jsonl 2>/dev/null
+      run ${GEN16_LIMIT:-280} python3 -m benchmarks.generalization --run "${CKPT16:-$R16/generalist}" \
+        --methods learner belief_planner --maps ${MAPS16:-1000} --families rooms-250 clutter rooms halls maze \
+        serpentine traps thesis-250 thesis-250-dynamic traps-250 serpentine-250 clutter-250 --name generalization_issue16c
+      if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*issue16c* "$OUT/results/" 2>/dev/null; fi ;;
     *) echo "unknown step $s" ;;
   esac
 done
