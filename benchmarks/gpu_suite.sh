@@ -47,8 +47,11 @@ for s in "${steps[@]}"; do
         --name train_memory_issue22
       run 100 python3 -m benchmarks.train_throughput --n-envs 65536 262144 --steps 20 --repeats 2 --no-env-only \
         --name train_throughput_issue22
-      env22 45 maze near
-      env22 45 maze all JAXNAV_NEAR_BOXES=0
+      if [ -n "${ISSUE22_MAZE:-}" ]; then env22 45 maze near; env22 45 maze all JAXNAV_NEAR_BOXES=0; fi
+      run 120 python3 -m benchmarks.step_profile --n-envs 4096 65536 262144 --name step_profile_issue22
+      # the peers (not on the device image): wheels carried in .whl/ (pip download --no-deps jaxmarl==0.2.0 jaxtyping wadler_lindig)
+      ls .whl/jaxmarl-*.whl >/dev/null 2>&1 && pip install -q --no-deps .whl/jaxmarl-*.whl .whl/jaxtyping-*.whl \
+        .whl/wadler_lindig-*.whl 2>&1 | grep -v -i warn | tail -2
       if [ -f benchmarks/peers.py ] && python3 -c "import jaxmarl" >/dev/null 2>&1; then
         run 90 python3 -m benchmarks.peers --skip-train --n-envs 4096 65536 --repeats 3 --jaxnav-profiles thesis-250 small \
           --no-jaxmarl-step --name peers_issue22
@@ -56,7 +59,8 @@ for s in "${steps[@]}"; do
         echo "=== peers skipped: benchmarks/peers.py needs jaxmarl (pip install -e '.[bench]'), not installed here"
       fi
       # the device tool brings back only what is under $OUT: the result files of this step go there too
-      if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*issue22* "$OUT/results/" 2>/dev/null; fi ;;
+      # (one tar: the tool returns at most 8 files)
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue22.tar" benchmarks/results/*issue22*; fi ;;
     issue16)  # the belief step beside the plain one; the generalist (python train.py) and the reactive
       # preset trained and evaluated on every family (learner rows; the planners' rows are CPU figures)
       run 75 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes --wrap none belief plan guided \
