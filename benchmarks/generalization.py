@@ -98,8 +98,9 @@ def main(argv=None):
                 name = (f"{meta['algo']} {obs} (trained on {meta['config']['env']}"
                         + (f", step {meta['step']}" if args.step is not None else "") + ")"
                         + (f" [{variant}]" if variant else ""))
-            elif method == "belief_planner":
-                benv = belief.BeliefEnv(env, params=params)
+            elif method in ("belief_planner", "known_map_planner"):  # the latter: PlanConfig.known_map
+                benv = belief.BeliefEnv(env, plan=belief.PlanConfig(known_map=method == "known_map_planner"),
+                                        params=params)
                 res, _ = evaluation.evaluate_policy(benv, params, belief_planner.make_policy(benv, params), keys, args.maps,
                                                  spl=spl)
                 name = method
@@ -112,7 +113,8 @@ def main(argv=None):
                 res, _ = evaluation.evaluate_policy(env, params, pol, keys, args.maps, spl=spl)
                 name = "value_iteration (sees the map)"
             else:
-                raise ValueError(f"--methods {method!r}: allowed values are learner, belief_planner, thermal, value_iteration")
+                raise ValueError(f"--methods {method!r}: allowed values are learner, belief_planner, known_map_planner, "
+                                 "thermal, value_iteration")
             ratio = (res["path_length_successful"]["mean"] / res["optimal_length"]["mean"]
                      if res["success"]["count"] and spl else float("nan"))
             row = {"family": fam, "method": name, "maps": args.maps, "max_steps": int(params.max_steps),

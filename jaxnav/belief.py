@@ -87,7 +87,7 @@ from flax import struct
 from jaxnav import grid, sensors
 from jaxnav.checks import checker
 from jaxnav.env import NavEnv
-from jaxnav.types import EnvParams, EnvState, Map
+from jaxnav.types import FREE, EnvParams, EnvState, Map
 
 _NEVER = -(2**30)  # tile stamp of "never"
 
@@ -165,6 +165,12 @@ class PlanConfig:
     recover_steps: int = 40
     """steps a stall hands to the belief planner's steering in the guided env (``GuidedEnv``, with
     its shield on); 0: no recovery"""
+    known_map: bool = False
+    """ablation (issue 16 item 5, "known map"): the route graph and the distance field are the true
+    map's, exact from the episode's first step (``truth_route``), so only control is left to the
+    policy, not exploration; the line of sight and the shield still read what the robot sensed.
+    Set once per ``reset``; auto-reset episodes keep them (same map and target; a round trip's
+    second leg warm-starts from the octile field as usual)"""
 
     def validate(self) -> "PlanConfig":
         need = checker(self, "PlanConfig.")
@@ -546,12 +552,17 @@ def _default_flags(lay: Layout) -> np.ndarray:
     return (bits | (bits << 3)).astype(np.uint8)
 
 
-def _route_nodes(p: PlanState, b: Belief, time, target, lay: Layout, cfg: BeliefConfig, res: float):
-    """(node, east, north, goal cell) of the graph ``route_graph`` describes."""
-    rep = lay.tile // lay.f
-    fresh = jnp.repeat(jnp.repeat(b.tile_ep[1:-1, 1:-1] == b.episode, rep, 0), rep, 1)
-    recent = fresh & (time - p.obj_t.astype(jnp.int32) < cfg.obj_ttl)
-    bits = jnp.where(fresh, jnp.where(recent, p.flags >> 3, p.flags & 7), jnp.asarray(_default_flags(lay)) & 7)
+def _route_nodes(p: PlanState, b: Belief, time, target, lay: Layout, cfg: BeliefConfig, res: float,
+                 known: bool = False):
+    """(node, east, north, goal cell) of the graph ``route_graph`` describes (``known``: the
+    flags as stored, the true map's: ``PlanConfig.known_map``)."""
+    if known:
+        bits = p.flags & 7
+    else:
+        rep = lay.tile // lay.f
+        fresh = jnp.repeat(jnp.repeat(b.tile_ep[1:-1, 1:-1] == b.episode, rep, 0), rep, 1)
+        recent = fresh & (time - p.obj_t.astype(jnp.int32) < cfg.obj_ttl)
+        bits = jnp.where(fresh, jnp.where(recent, p.flags >> 3, p.flags & 7), jnp.asarray(_default_flags(lay)) & 7)
     node, east, north = _unpack(bits)
     gc = coarse_cell(target, lay, res)
     node = node | ((jnp.arange(lay.hc)[:, None] == gc[0]) & (jnp.arange(lay.wc)[None, :] == gc[1]))  # no scatter
@@ -565,6 +576,21 @@ def route_graph(p: PlanState, b: Belief, time, target, lay: Layout, cfg: BeliefC
     ``grid.coarse_open_bits``.)"""
     node, east, north, gc = _route_nodes(p, b, time, target, lay, cfg, res)
     return grid.coarse_open8(node, east, north), gc
+
+
+def truth_route(m: Map, target: jax.Array, lay: Layout, res: float):
+    """``(flags, field)`` of the true map (``PlanConfig.known_map``): the coarse flags of its
+    occupancy grown by the robot radius (static and with-objects bits alike; the outside is
+    occupied), and the exact distance field to ``target`` on that graph (``grid.coarse_distance``:
+    the oracle's, at the coarse grid's resolution)."""
+    f = lay.f
+    occ = jnp.ones((lay.hc * f + 2, lay.wc * f + 2), bool).at[1:1 + lay.h, 1:1 + lay.w].set(m.grid != FREE)
+    node, east, north = grid.coarse_passability(~grid.inflate(occ, lay.inflate), f)
+    bits = _pack(node, east, north)
+    gc = coarse_cell(target, lay, res)
+    node = node | ((jnp.arange(lay.hc)[:, None] == gc[0]) & (jnp.arange(lay.wc)[None, :] == gc[1]))
+    field = grid.coarse_distance(grid.coarse_open8(node, east, north), gc, lay.hc * lay.wc)
+    return bits | (bits << 3), field
 
 
 def coarse_cell(p: jax.Array, lay: Layout, res: float) -> jax.Array:
@@ -676,14 +702,16 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     bits_a = _pack(plane(node2, 1), plane(east2, 1), plane(north2, 1))
     occ_a, trav_a = plane(occ2, 1), plane(trav2, 1)
     co = win["tile0"] * (lay.tile // f)  # coarse origin of the window
-    old_t = jax.lax.dynamic_slice(p.obj_t, (co[0], co[1]), bits_s.shape)
-    flags = jax.lax.dynamic_update_slice(p.flags, bits_s | (bits_a << 3), (co[0], co[1]))
-    obj_t = jax.lax.dynamic_update_slice(p.obj_t, jnp.where(bits_s != bits_a, time, old_t).astype(jnp.int16),
-                                         (co[0], co[1]))
-    p = p.replace(flags=flags, obj_t=obj_t)
-    node, east, north, gc = _route_nodes(p, b, time, target, lay, cfg, res)
+    known = pcfg.known_map  # the ablation: the true map's flags stay, the field is exact from the start
+    if not known:
+        old_t = jax.lax.dynamic_slice(p.obj_t, (co[0], co[1]), bits_s.shape)
+        flags = jax.lax.dynamic_update_slice(p.flags, bits_s | (bits_a << 3), (co[0], co[1]))
+        obj_t = jax.lax.dynamic_update_slice(p.obj_t, jnp.where(bits_s != bits_a, time, old_t).astype(jnp.int16),
+                                             (co[0], co[1]))
+        p = p.replace(flags=flags, obj_t=obj_t)
+    node, east, north, gc = _route_nodes(p, b, time, target, lay, cfg, res, known)
     bits = _barrier(grid.coarse_open_bits(node, east, north))  # [hc, wc] uint8: the route graph, packed
-    restart = (time == 0) | jnp.any(p.target != target)
+    restart = jnp.any(p.target != target) if known else (time == 0) | jnp.any(p.target != target)
     v = jnp.where(restart, grid.coarse_octile((lay.hc, lay.wc), gc), p.field)
     v = _barrier(grid.coarse_sweeps(v, bits, gc, pcfg.sweeps))
     # Representative point of each window coarse cell: its traversable fine cell nearest its centre.
@@ -850,6 +878,9 @@ class BeliefEnv:
         lay = self.layout(es.map.shape)
         belief = init_belief(lay, self.cfg)
         plan = init_plan(lay, es.target) if self.plan_cfg is not None else None
+        if plan is not None and self.plan_cfg.known_map:
+            flags, field = truth_route(es.map, es.target, lay, self.geo.resolution)
+            plan = plan.replace(flags=flags, field=field, target=jnp.asarray(es.target, jnp.float32))
         belief, plan = self._observe(belief, plan, es, obs)
         return obs, BeliefState(env=es, belief=belief, plan=plan)
 

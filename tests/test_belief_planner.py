@@ -166,3 +166,89 @@ def test_coarse_passability_keeps_unaligned_doors_open_and_walls_closed():
         w = jax.lax.fori_loop(0, 400, lambda _, x: grid.coarse_relax(x, open8, jnp.array([28 // f, 4 // f])), v0)
         reach = v < grid.COARSE_CAP
         np.testing.assert_array_equal(np.asarray(w)[np.asarray(reach)], np.asarray(v)[np.asarray(reach)])
+
+
+def _numpy_coarse_field(g: np.ndarray, inflate: int, f: int, hc: int, wc: int, goal_cell) -> np.ndarray:
+    """Reference of the known-map field: the coarse graph of ``grid.coarse_passability`` /
+    ``coarse_open8``'s docstrings built in NumPy from the true grid, then Dijkstra (costs 5 / 7)."""
+    import heapq
+
+    H, W = hc * f + 2, wc * f + 2
+    occ = np.ones((H, W), bool)
+    occ[1:1 + g.shape[0], 1:1 + g.shape[1]] = g != 0
+    pad = np.pad(occ, inflate, constant_values=True)
+    grown = np.zeros_like(occ)
+    for di in range(2 * inflate + 1):
+        for dj in range(2 * inflate + 1):
+            grown |= pad[di:di + H, dj:dj + W]
+    trav = ~grown
+    core = trav[1:-1, 1:-1]
+    node = core.reshape(hc, f, wc, f).any(axis=(1, 3))
+    east = np.zeros((hc, wc), bool)
+    north = np.zeros((hc, wc), bool)
+    for i in range(hc):
+        for j in range(wc):
+            rows = range(1 + i * f, 1 + (i + 1) * f)
+            east[i, j] = any(trav[r, (j + 1) * f] and trav[r, (j + 1) * f + 1] for r in rows)
+            cols = range(1 + j * f, 1 + (j + 1) * f)
+            north[i, j] = any(trav[(i + 1) * f, c] and trav[(i + 1) * f + 1, c] for c in cols)
+    node[goal_cell] = True
+    ok = lambda i, j: 0 <= i < hc and 0 <= j < wc and node[i, j]
+
+    def straight(i, j, di, dj):  # the edge between (i, j) and its 4-neighbour
+        if not (ok(i, j) and ok(i + di, j + dj)):
+            return False
+        if di == 0:
+            return east[i, min(j, j + dj)]
+        return north[min(i, i + di), j]
+
+    dist = np.full((hc, wc), grid.COARSE_CAP, np.int64)
+    dist[goal_cell] = 0
+    heap = [(0, goal_cell)]
+    while heap:
+        d, (i, j) = heapq.heappop(heap)
+        if d > dist[i, j]:
+            continue
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                if (di, dj) == (0, 0):
+                    continue
+                if di == 0 or dj == 0:
+                    allowed, c = straight(i, j, di, dj), grid.COARSE_STRAIGHT
+                else:  # both L-shaped detours open (the graph is symmetric: moves in = moves out)
+                    allowed = (straight(i, j, di, 0) and straight(i + di, j, 0, dj)
+                               and straight(i, j, 0, dj) and straight(i, j + dj, di, 0))
+                    c = grid.COARSE_DIAG
+                if allowed and d + c < dist[i + di, j + dj]:
+                    dist[i + di, j + dj] = d + c
+                    heapq.heappush(heap, (d + c, (i + di, j + dj)))
+    return dist
+
+
+def test_known_map_ablation_starts_from_the_true_maps_exact_field():
+    """``PlanConfig.known_map``: at the reset the route field is the true map's exact one (a NumPy
+    Dijkstra on the coarse graph built from the true grid), the first waypoint leads to the far
+    door (the belief route, knowing nothing, aims straight at the wall), and the field stays exact."""
+    env, params = helpers.make_env("small")
+    m, theta = far_door()
+    known = bl.BeliefEnv(env, plan=bl.PlanConfig(known_map=True))
+    plain = bl.BeliefEnv(env)
+    lay = known.layout(helpers.SMALL_SHAPE)
+
+    @jax.jit
+    def start_and_step():
+        out = []
+        for e in (known, plain):
+            obs, s = e.reset_episode(jax.random.key(0), m, helpers.no_discs(), jnp.float32(theta), params)
+            _, s2, *_ = e.step(jax.random.key(1), s, jnp.int32(0), params)
+            out.append((s.plan.field, s.plan.waypoint, s2.plan.field))
+        return out
+
+    (field, wp, field2), (_, wp_plain, _) = jax.device_get(start_and_step())
+    g = np.asarray(m.grid)
+    gc = tuple(int(x) for x in np.floor(np.asarray(m.goal)[::-1] / (params.resolution * lay.f)))
+    ref = _numpy_coarse_field(g, lay.inflate, lay.f, lay.hc, lay.wc, gc)
+    np.testing.assert_array_equal(field.astype(np.int64), ref)
+    np.testing.assert_array_equal(field2, field)  # the sweeps keep an exact field
+    assert wp[0] > m.start[0] + 2.0, wp  # toward the door at the wall's far end (x > 27 m)
+    assert abs(wp_plain[0] - m.start[0]) < 2.0, wp_plain  # the unknown map: straight at the goal

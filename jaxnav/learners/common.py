@@ -70,6 +70,9 @@ class LearnerConfig:
     bearing: bool = False
     """with obs='guided': also the sine and cosine of the waypoint's bearing relative to the heading
     (23 values; V_t alone gives it to a 40 deg sector, and a policy zig-zags inside the sector)"""
+    known_map: bool = False
+    """with obs='guided': the ablation "known map" (``belief.PlanConfig.known_map``): the route and
+    its distance field are the true map's from the first step (exploration's cost taken away)"""
     shield: bool = True
     """with obs='guided': replace actions that the robot's rays and belief show unsafe by the safe
     action nearest the waypoint (jaxnav.guided, the belief planner's rule); False for the ablation"""

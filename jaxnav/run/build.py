@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 
 import jaxnav
+from jaxnav.belief import PlanConfig
 from jaxnav.guided import GuidedEnv, SteerConfig
 from jaxnav.learners import bc, irl, linear_sarsa, mc, nnql, tabular
 
@@ -32,7 +33,8 @@ def make_env(config, env_overrides: dict | None = None):
     if not config.safe_rule:
         params = params.replace(safe_rule=False)
     if getattr(config, "obs", "reactive") == "guided":
-        env = GuidedEnv(env, params=params, shield=SteerConfig() if getattr(config, "shield", True) else None,
+        env = GuidedEnv(env, params=params, plan=PlanConfig(known_map=bool(getattr(config, "known_map", False))),
+                        shield=SteerConfig() if getattr(config, "shield", True) else None,
                         aim=getattr(config, "guide_to", "waypoint"), bearing=getattr(config, "bearing", False))
     return env, params
 
