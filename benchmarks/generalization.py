@@ -40,6 +40,16 @@ def parse_variant(text: str) -> dict:
     return out
 
 
+def learner_result(meta: dict, net, family: str, keys, spl: bool = True, variant: str = "") -> dict:
+    """``evaluation.evaluate_policy``'s summary of a trained network (``checkpoint.restore_params``)
+    on ``family``'s held-out maps ``keys``, one batch, with the run's config and ``variant``."""
+    from jaxnav import evaluation
+    from jaxnav.run.build import make_learner
+
+    algo = make_learner(meta["algo"], dict(meta["config"], env=family, **parse_variant(variant)))
+    return evaluation.evaluate_policy(algo.env, algo.env_params, algo.policy(net), keys, keys.shape[0], spl=spl)[0]
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.generalization", description=__doc__.split("\n\n")[0])
     p.add_argument("--run", type=Path, nargs="*", default=[],
@@ -91,10 +101,8 @@ def main(argv=None):
             t0 = time.time()
             if method == "learner":
                 meta, net, variant = lv
-                cfg = dict(meta["config"], env=fam, **parse_variant(variant))
-                algo = make_learner(meta["algo"], cfg)
-                res, _ = evaluation.evaluate_policy(algo.env, algo.env_params, algo.policy(net), keys, args.maps, spl=spl)
-                obs = cfg.get("obs", "reactive")
+                res = learner_result(meta, net, fam, keys, spl, variant)
+                obs = meta["config"].get("obs", "reactive")
                 name = (f"{meta['algo']} {obs} (trained on {meta['config']['env']}"
                         + (f", step {meta['step']}" if args.step is not None else "") + ")"
                         + (f" [{variant}]" if variant else ""))

@@ -34,6 +34,8 @@ SMOKE = {
     "dp_throughput": ["--quick", "--profile", "small", "--planner-maps", "4", "--slip-batch", "1"],
     "mjx_throughput": ["--quick"],
     "localization": ["--quick", "--rules", "qmdp", "--filters"],
+    "step_profile": ["--quick"],
+    "train_matrix": ["--quick", "--obs", "reactive", "--retrain"],
     "compare_ch6": ["--maps", "4", "--batch", "4", "--timing-maps", "2", "--methods", "value_iteration", "thermal",
                     "--scenarios", "static", "--no-save"],
 }
