@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -102,6 +102,23 @@ for s in "${steps[@]}"; do
         --methods learner belief_planner --maps ${MAPS16:-1000} --families rooms-250 clutter rooms halls maze \
         serpentine traps thesis-250 thesis-250-dynamic traps-250 serpentine-250 clutter-250 --name generalization_issue16c
       if [ -n "${OUT:-}" ]; then mkdir -p "$OUT/results" && cp benchmarks/results/*issue16c* "$OUT/results/" 2>/dev/null; fi ;;
+    issue16d)  # one call for both issues when the device is scarce (~590 s): issue16c trimmed (the belief
+      # step, the default run timed, 1,000 maps on the four hardest families), then issue 22's step
+      # profile and training memory; the results as one tar (the tool returns at most 8 files)
+      R16=${RUNS16:-/tmp/runs16d}
+      run 70 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes --wrap none guided \
+        --n-envs 4096 16384 65536 --steps 50 --repeats 2 --map-pool 4096 --name env_throughput_issue16d_thesis-250
+      start=$SECONDS
+      run 150 python3 train.py --runs-dir "$R16" --run-name generalist --overwrite --no-progress
+      echo "=== python train.py wall s (process, with imports and compile): $((SECONDS - start))"
+      cp "$R16"/generalist/metrics.jsonl benchmarks/results/issue16d_train_metrics_gpu.jsonl 2>/dev/null
+      run 180 python3 -m benchmarks.generalization --run "${CKPT16:-$R16/generalist}" --methods learner belief_planner \
+        --maps ${MAPS16:-1000} --families clutter rooms halls rooms-250 --name generalization_issue16d
+      run 80 python3 -m benchmarks.step_profile --n-envs 4096 65536 262144 --name step_profile_issue22
+      run 50 python3 -m benchmarks.train_throughput --n-envs 65536 131072 262144 --memory-only --no-env-only \
+        --name train_memory_issue22
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16d.tar" benchmarks/results/*issue16d* \
+        benchmarks/results/*issue22* 2>/dev/null; fi ;;
     *) echo "unknown step $s" ;;
   esac
 done
