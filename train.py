@@ -51,8 +51,9 @@ class Common:
     fallback: bool = False
     """with --resume: if the latest checkpoint fails verification, continue from the latest earlier one that passes"""
     chunk: Optional[int] = None
-    """update steps per jitted chunk (progress, metrics and checkpoint granularity; default 250, and 5000 with
-    --preset thesis, whose one robot makes a step cheap)"""
+    """update steps per jitted chunk (progress, metrics and checkpoint granularity; default 250, 5000 with
+    --preset thesis, whose one robot makes a step cheap, and 10 with --algo pso_tune, whose update step is a
+    whole swarm iteration)"""
     checkpoint_every: int = 4
     """chunks between checkpoints (the last chunk is always saved)"""
     progress: bool = True
@@ -135,7 +136,8 @@ def _main(argv=None) -> int:
 
     checkpoint.quiet()
     if args.chunk is None:
-        args = dataclasses.replace(args, chunk=5000 if args.algo == "nnql" and args.preset == "thesis" else 250)
+        chunk = 5000 if args.algo == "nnql" and args.preset == "thesis" else 10 if args.algo == "pso_tune" else 250
+        args = dataclasses.replace(args, chunk=chunk)
     if args.chunk < 1:
         return fail(f"--chunk={args.chunk}: allowed values are integers >= 1")
     if args.checkpoint_every < 1:

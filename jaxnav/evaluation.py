@@ -46,9 +46,10 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
     """Run ``policy(obs [N,20], state [N]) -> actions [N]`` until each robot's first episode ends
     (``stochastic``: ``policy(obs, state, key)``, given a fresh key every step).
 
-    Returns per-robot first-episode statistics and, for the first ``record`` robots, their
-    positions [record, max_steps + 1, 2]: the start, then the pose after each step (the last one
-    the episode's end pose, before the auto-reset), frozen after the episode ends.
+    Returns per-robot first-episode statistics (``success``, ``collision``, ``timeout``, ``path_length``,
+    ``energy``, ``steps``, ``return``: the sum of the episode's rewards, and ``finished``) and, for the
+    first ``record`` robots, their positions [record, max_steps + 1, 2]: the start, then the pose after
+    each step (the last one the episode's end pose, before the auto-reset), frozen after the episode ends.
     ``transitions``: also return every step's transition, step axis first ([max_steps, N, ...]):
     ``obs``, ``action``, ``reward``, ``next_obs`` (the pre-reset observation), ``terminated``,
     ``prop`` (p_t of the state acted in) and ``valid`` (the step belongs to the first episode);
@@ -68,9 +69,11 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
         tr = (dict(obs=obs, action=a.astype(jnp.int32), reward=r, next_obs=info["final_observation"],
                    terminated=term, prop=state.prop.astype(jnp.int8), valid=~fin) if transitions else None)
         done = (term | trunc) & ~fin
+        ret = out["return"] + jnp.where(fin, 0.0, r)
         out = {name: jnp.where(done, info[src], out[name]) for name, src in
                (("success", "success"), ("collision", "collision"), ("timeout", "timeout"),
                 ("path_length", "path_length"), ("energy", "energy"), ("steps", "steps"))}
+        out["return"] = ret
         # The pose after the step (before an auto-reset), frozen once the first episode has ended.
         end = info["final_pos"] if "final_pos" in info else jnp.where(done[:, None], state.pos, state2.pos)
         pos = jnp.where(fin[:record, None], last, end[:record])
@@ -80,7 +83,7 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
     zero_f = jnp.zeros((n,), jnp.float32)
     zero_b = jnp.zeros((n,), bool)
     out0 = {"success": zero_b, "collision": zero_b, "timeout": zero_b, "path_length": zero_f, "energy": zero_f,
-            "steps": jnp.zeros((n,), jnp.int32)}
+            "steps": jnp.zeros((n,), jnp.int32), "return": zero_f}
     (obs, state_end, fin, out, _), (traj, trans) = jax.lax.scan(body, (obs, state, zero_b, out0, state.pos[:record]),
                                                                 jax.random.split(key, max_steps))
     traj = jnp.concatenate([state.pos[None, :record], traj], axis=0).transpose(1, 0, 2)

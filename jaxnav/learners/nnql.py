@@ -251,11 +251,16 @@ class NNQL(ParallelEnvs):
         a = self.choose(self.q_values(params, obs), key, explore)
         return self.safe_rule(env_state, self.env_action(a), obs)
 
+    def init_params(self, key: jax.Array, n_obs: int):
+        """Initial network parameters for observations of ``n_obs`` values (20, eq. 5.13; more for the
+        guided layouts); the ``thesis16`` layout reads 16 of them."""
+        return self.net.init(key, jnp.zeros((1, len(OBS16) if self.config.obs_layout == "thesis16" else n_obs)))
+
     def init(self, key: jax.Array) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
         obs, env_state = self.reset_envs(k_env)
         n_obs = obs.shape[-1]  # 20 (eq. 5.13) or 21 (the guided layout)
-        params = self.net.init(k_net, jnp.zeros((1, len(OBS16) if self.config.obs_layout == "thesis16" else n_obs)))
+        params = self.init_params(k_net, n_obs)
         cap = max(self.config.replay_capacity, 1)
         return RunnerState(params=params, target_params=params, opt_state=self.tx.init(params), env_state=env_state,
                            obs=obs, buffer=replay.init(cap, n_obs), key=k_run, t=jnp.int32(0),

@@ -194,6 +194,39 @@ def init_swarm(key: jax.Array, m: Map, lo: jax.Array, hi: jax.Array, cfg: PSOCon
     return jnp.clip(pos, lo, hi).reshape(p, 2 * k)
 
 
+def inertia_weight(it, n_iters: int, w_start, w_end):
+    """The inertia weight w of iteration ``it`` (0-based) of ``n_iters``: linear from ``w_start`` to ``w_end``."""
+    return w_start + (w_end - w_start) * it / max(n_iters - 1, 1)
+
+
+def swarm_step(key: jax.Array, x: jax.Array, v: jax.Array, pb_x: jax.Array, gb_x: jax.Array, w, c1, c2, v_max,
+               lo, hi) -> tuple[jax.Array, jax.Array]:
+    """One move of the swarm, eq. 6.1/6.2 with the inertia weight ``w`` (module docstring); shared by the
+    planner and the controller tuner (``learners/pso_tune.py``).
+
+    x, v, pb_x [P, D] (positions, velocities, personal bests), gb_x [D] (the global best);
+    ``r1, r2 ~ U[0, 1]`` [P, D] drawn from ``key``; each velocity component is clamped to ``±v_max``
+    and the positions are clipped to ``[lo, hi]`` (broadcast against [P, D]). Returns (x, v).
+    """
+    r1, r2 = jax.random.uniform(key, (2,) + x.shape)
+    v = w * v + c1 * r1 * (pb_x - x) + c2 * r2 * (gb_x[None] - x)  # eq. 6.1 (inertia weight)
+    v = jnp.clip(v, -v_max, v_max)
+    return jnp.clip(x + v, lo, hi), v  # eq. 6.2
+
+
+def update_bests(x, f: jax.Array, pb_x, pb_f: jax.Array):
+    """Personal and global bests after the swarm at ``x`` scored ``f`` [P] (lower is better; a personal
+    best moves only on a strict improvement, the global best is the first of the lowest).
+
+    ``x``, ``pb_x``: the positions [P, D], or a pytree of [P, ...] leaves (positions and what is kept
+    with them). Returns (pb_x, pb_f [P], gb_x (the leaves of the best particle), gb_f [])."""
+    better = f < pb_f
+    pb_x = jax.tree.map(lambda a, b: jnp.where(better.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), x, pb_x)
+    pb_f = jnp.where(better, f, pb_f)
+    i = jnp.argmin(pb_f)
+    return pb_x, pb_f, jax.tree.map(lambda a: a[i], pb_x), pb_f[i]
+
+
 def _plan(key: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig):
     """PSO on one map; returns (best path [K+2, 2], its fitness, collision free, gbest fitness per iteration)."""
     rho = params.robot_radius + cfg.margin
@@ -207,22 +240,14 @@ def _plan(key: jax.Array, m: Map, params: EnvParams, cfg: PSOConfig):
     eval_all = jax.vmap(lambda y: fitness(_with_ends(y, m), m, params, cfg))
     f, _ = eval_all(x)
     best = jnp.argmin(f)
-    denom = max(cfg.n_iters - 1, 1)
 
     def body(carry, inp):
         x, v, pb_x, pb_f, gb_x, gb_f = carry
         it, k = inp
-        r1, r2 = jax.random.uniform(k, (2,) + x.shape)
-        w = cfg.w_start + (cfg.w_end - cfg.w_start) * it / denom
-        v = w * v + cfg.c1 * r1 * (pb_x - x) + cfg.c2 * r2 * (gb_x[None] - x)  # eq. 6.1 (inertia weight)
-        v = jnp.clip(v, -v_max, v_max)
-        x = jnp.clip(x + v, lo2, hi2)  # eq. 6.2, kept inside the map
+        w = inertia_weight(it, cfg.n_iters, cfg.w_start, cfg.w_end)
+        x, v = swarm_step(k, x, v, pb_x, gb_x, w, cfg.c1, cfg.c2, v_max, lo2, hi2)  # kept inside the map
         f, _ = eval_all(x)
-        better = f < pb_f
-        pb_x = jnp.where(better[:, None], x, pb_x)
-        pb_f = jnp.where(better, f, pb_f)
-        i = jnp.argmin(pb_f)
-        gb_x, gb_f = pb_x[i], pb_f[i]
+        pb_x, pb_f, gb_x, gb_f = update_bests(x, f, pb_x, pb_f)
         return (x, v, pb_x, pb_f, gb_x, gb_f), gb_f
 
     carry = (x, jnp.zeros_like(x), x, f, x[best], f[best])

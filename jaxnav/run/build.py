@@ -11,7 +11,7 @@ import dataclasses
 import jaxnav
 from jaxnav.belief import PlanConfig
 from jaxnav.guided import GuidedEnv, SteerConfig
-from jaxnav.learners import bc, irl, linear_sarsa, mc, nnql, tabular
+from jaxnav.learners import bc, irl, linear_sarsa, mc, nnql, pso_tune, tabular
 
 # name -> (learner class, config class, the config ``python train.py --algo NAME`` starts from)
 ALGOS = {
@@ -22,6 +22,7 @@ ALGOS = {
     "mc": (mc.MonteCarlo, mc.MCConfig, mc.train_py_defaults),
     "bc": (bc.BC, bc.BCConfig, bc.train_py_defaults),
     "maxent_irl": (irl.MaxEntIRL, irl.IRLConfig, irl.train_py_defaults),
+    "pso_tune": (pso_tune.PSOTune, pso_tune.PSOTuneConfig, pso_tune.train_py_defaults),
 }
 
 

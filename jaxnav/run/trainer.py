@@ -11,7 +11,8 @@ the latest checkpoint and follows the same chunk plan, so the result equals an u
 The learner protocol (every entry of ``ALGOS``): a class built from its frozen config dataclass
 (fields ``env``, ``backend``, ``n_envs``, ``num_updates``, ``maps_refresh_every``,
 ``exploration`` and a ``validate()``), with ``init(key) -> state``, ``run(state, n) -> (state,
-metrics per step)``, ``refresh_maps(state)``, ``policy(state.params)`` and ``env``/``env_params``.
+metrics per step)``, ``refresh_maps(state)``, ``policy(state.params)`` and ``env``/``env_params``;
+optionally ``env_steps_per_update`` (default ``n_envs``), for the metrics rows' ``env_steps``.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.learners.common import chunk_plan
+from jaxnav.learners.common import METRIC_KEYS, chunk_plan
 from jaxnav.run import checkpoint, files, loggers, sharding
 from jaxnav.run.build import ALGOS, make_learner
 
@@ -108,8 +109,18 @@ def _finished(algo, rs) -> bool:
     return bool(fn(rs)) if fn is not None else False
 
 
-def _chunk_row(m, update, env_steps, wall, n_envs, dt):
-    """The metrics row of a chunk (strict JSON: a non-finite loss is written as null with a note)."""
+def env_steps_per_update(algo) -> int:
+    """Env steps one update step simulates: ``n_envs`` (one step of every robot), or the learner's own
+    ``env_steps_per_update`` (``pso_tune``: particles × fitness maps × episode steps per iteration)."""
+    return int(getattr(algo, "env_steps_per_update", algo.config.n_envs))
+
+
+def _chunk_row(m, update, env_steps, wall, steps_per_update, dt):
+    """The metrics row of a chunk (strict JSON: a non-finite loss is written as null with a note).
+
+    ``steps_per_update``: env steps per update step (``env_steps_per_update``). A learner's scalar
+    metrics beyond ``common.METRIC_KEYS`` (``pso_tune``'s ``best_fitness``, ...) are written with their
+    value at the chunk's last update step (null if not finite)."""
     m = jax.tree.map(np.asarray, m)
     ep = int(m["episodes"].sum())
     row = {
@@ -120,8 +131,11 @@ def _chunk_row(m, update, env_steps, wall, n_envs, dt):
         "mean_return": float(m["return_sum"].sum() / ep) if ep else None,
         "loss": float(m["loss"].mean()), "explore": float(m["explore"][-1]),
         "safe_fraction": float(m["safe_fraction"].mean()),
-        "steps_per_s": float(n_envs * len(m["loss"]) / dt) if dt > 0 else None,
+        "steps_per_s": float(steps_per_update * len(m["loss"]) / dt) if dt > 0 else None,
     }
+    for k in sorted(set(m) - set(METRIC_KEYS)):
+        v = float(m[k][-1])
+        row[k] = v if np.isfinite(v) else None
     bad = int((~np.isfinite(m["loss"])).sum())
     if bad:
         row["loss_note"] = f"not finite: {bad} of {len(m['loss'])} update steps had a NaN or infinite loss"
@@ -254,6 +268,7 @@ def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, c
     layout = Layout(algo, devices)
     meta_base = {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed, "n_devices": layout.n}
     run_fn, refresh_fn = layout.run, layout.refresh
+    per_update = env_steps_per_update(algo)
     if resume:
         rs, meta = checkpoint.restore(ckpt_dir, layout.abstract, fallback=fallback)
         start = int(meta["update"])
@@ -289,7 +304,7 @@ def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, c
 
     def save():
         nonlocal saved
-        checkpoint.save(mngr, update, rs, dict(meta_base, update=update, env_steps=update * cfg.n_envs,
+        checkpoint.save(mngr, update, rs, dict(meta_base, update=update, env_steps=update * per_update,
                                                wall_time=wall0 + time.time() - t_start))
         saved = update
 
@@ -305,8 +320,8 @@ def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, c
                     new_rs, m = run_fn(rs_in, length)
                     jax.block_until_ready(new_rs)
                     dt = time.time() - t0
-                    row = _chunk_row(m, update + length, (update + length) * cfg.n_envs,
-                                     wall0 + time.time() - t_start, cfg.n_envs, dt)
+                    row = _chunk_row(m, update + length, (update + length) * per_update,
+                                     wall0 + time.time() - t_start, per_update, dt)
                     if primary:
                         files.append_metrics(metrics_path, row)
                         logger.log(row)
@@ -362,7 +377,9 @@ def write_training_plots(run_dir) -> list[Path]:
     explore = np.array([r["explore"] for r in rows])
     saved = files.read_json(run_dir / "config.json", "run config")
     cfg = saved["config"]
-    name = "temperature T" if cfg.get("exploration", "boltzmann") == "boltzmann" else "epsilon"
+    learner = ALGOS.get(saved.get("algo"), (None,))[0]
+    name = getattr(learner, "explore_label", None) or (
+        "temperature T" if cfg.get("exploration", "boltzmann") == "boltzmann" else "epsilon")
     # Every figure names the run, its step and the map family.
     label = f"{run_dir.resolve().name}, {saved.get('algo', '?')} update {rows[-1]['update']}, {cfg.get('env', '?')}"
     out = [
