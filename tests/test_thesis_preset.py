@@ -31,8 +31,8 @@ def test_every_preset_resolves_to_its_own_defaults_and_a_given_field_is_kept():
     ``nnql.reactive_defaults``, not the generalist's 4); a field given on the command line stays."""
     assert train._with_preset(nnql.train_py_defaults(), "reactive") == nnql.reactive_defaults()
     assert nnql.reactive_defaults().updates_per_step == 1 and nnql.train_py_defaults().updates_per_step == 4
-    given = train._with_preset(nnql.train_py_defaults(lr=0.01, env="halls"), "reactive")
-    assert (given.lr, given.env, given.obs) == (0.01, "halls", "reactive")
+    given = train._with_preset(nnql.train_py_defaults(lr=0.01, env="maze"), "reactive")
+    assert (given.lr, given.env, given.obs) == (0.01, "maze", "reactive")
 
 
 def test_new_map_each_episode_and_max_rounds():

@@ -118,10 +118,17 @@ REACTIVE = dict(env="thesis-250", obs="reactive", n_envs=1024, num_updates=2500,
                 maps_refresh_every=1000, reward="sparse", progress_weight=0.1, hidden=64)
 # The generalist (issue 16), ``python train.py`` with no flags: the reactive settings with the guided
 # observation (V/I toward the belief route's waypoint, plus the waypoint's exact relative bearing, the
-# shield) on the mixed families.
+# shield), trained on ``halls``: 512 robots x 1,000 update steps, maps redrawn once (at 500).
+# Why halls, not the ``mixed`` families: in the train x test matrix (benchmarks/train_matrix.py, equal
+# budget, benchmarks/results/train_matrix_issue16_cpu.md) the halls-trained guided learner had the best
+# SPL on every test family (e.g. maze 0.80 vs 0.72, clutter 0.83 vs 0.75 for mixed), and it trains in
+# under 5 minutes on 2 cores (the mixed run of the last round: 1,024 x 2,500, 641-688 s). Why halls
+# teaches more per env step is not measured (one seed each; a second halls seed: docs/DESIGN.md).
+# ``--nnql.env mixed`` trains on the mix.
 # Four SGD steps per env step (a replay ratio of 8 samples per transition): the belief step costs far
 # more than an SGD step of the small network, so the extra fitting is nearly free.
-GENERALIST = dict(REACTIVE, env="mixed", obs="guided", shield=True, bearing=True, updates_per_step=4)
+GENERALIST = dict(REACTIVE, env="halls", obs="guided", shield=True, bearing=True, updates_per_step=4, n_envs=512,
+                  num_updates=1000, maps_refresh_every=500)
 # The thesis's own run (issue 19), ``python train.py --preset thesis``: one robot for 500 episodes, a new
 # random map each episode (Alg. 5.4 line 3), ε-greedy 1.0 × 0.995 per episode down to 0.01, γ 0.99 and
 # SGD at a constant 0.001 (Table 5.3), the 16 → 8 → 5 network (eq. 5.9-5.17), Table 5.1's reward.
