@@ -25,7 +25,7 @@ XLA's own cost analysis of one compiled step (``bytes accessed``, ``flops``; per
 from __future__ import annotations
 
 import argparse
-import time
+import contextlib
 from unittest import mock
 
 from benchmarks import common
@@ -50,7 +50,7 @@ def rung_step(env, params, rung: str):
     """``(key, state, action) -> (obs, state, reward, done)`` of ``rung`` (module docstring)."""
     import jax
     import jax.numpy as jnp
-    from jaxnav import env as env_mod, world
+    from jaxnav import world
 
     if rung == "full":
         def full(k, s, a):
@@ -68,7 +68,7 @@ def rung_step(env, params, rung: str):
     def step(k, s, a):
         if rung == "keys":
             return jnp.zeros((n_obs,), jnp.float32) + k[0].astype(jnp.float32), s, jnp.float32(0), jnp.bool_(False)
-        with mock.patch.multiple(env, **quiet) if quiet else _null():
+        with mock.patch.multiple(env, **quiet) if quiet else contextlib.nullcontext():
             if rung == "motion":
                 with mock.patch.object(world, "clearance", lambda pos, m, d, pp: pos[0] * 0 + 1.0):
                     obs, s2, r, term, trunc, _ = env._step_env(k, s, a, p)
@@ -76,42 +76,23 @@ def rung_step(env, params, rung: str):
                 obs, s2, r, term, trunc, _ = env._step_env(k, s, a, p)
         return obs, s2, r, term | trunc
 
-    del env_mod
     return step
 
 
-class _null:
-    def __enter__(self):
-        return self
+class _Rung:
+    """A rung's step behind the env interface ``common.make_rollout`` drives (``step`` -> 6 values)."""
 
-    def __exit__(self, *a):
-        return False
+    def __init__(self, step):
+        self._step = step
+
+    def step(self, key, state, action, params):
+        obs, s, r, done = self._step(key, state, action)
+        return obs, s, r, done, False, {}
 
 
-def make_rollout(step, n: int, steps: int):
-    import jax
-    import jax.numpy as jnp
-    from jaxnav.types import NUM_ACTIONS
-
-    def env_step(k, s):
-        ka, ks = jax.random.split(k)
-        a = jax.random.randint(ka, (), 0, NUM_ACTIONS)
-        obs, s, r, done = step(ks, s, a)
-        return s, obs.sum() + r, done.astype(jnp.int32)
-
-    vstep = jax.vmap(env_step)
-
-    def rollout(state, key):
-        def body(carry, k):
-            s, acc, done = carry
-            s, c, d = vstep(jax.random.split(k, n), s)
-            return (s, acc + c, done + d), None
-
-        init = (state, jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32))
-        (state, acc, done), _ = jax.lax.scan(body, init, jax.random.split(key, steps))
-        return state, acc, done
-
-    return rollout
+def make_rollout(step, params, n: int, steps: int):
+    """``common.make_rollout`` (jitted, state donated) of one rung's step."""
+    return common.make_rollout(_Rung(step), params, n, steps)
 
 
 def main(argv=None):
@@ -129,11 +110,11 @@ def main(argv=None):
     for n in args.n_envs:
         times = {}
         for rung in RUNGS:
-            roll = jax.jit(make_rollout(rung_step(env, params, rung), n, args.steps), donate_argnums=0)
+            roll = make_rollout(rung_step(env, params, rung), params, n, args.steps)
             state = common.states_for(pool, n, env, params, recompute_obs=False)
             cost = {}
             if rung == "full":
-                one = jax.jit(make_rollout(rung_step(env, params, rung), n, 1)).lower(state, jax.random.PRNGKey(0))
+                one = make_rollout(rung_step(env, params, rung), params, n, 1).lower(state, jax.random.PRNGKey(0))
                 ca = one.compile().cost_analysis()
                 ca = ca[0] if isinstance(ca, (list, tuple)) else ca
                 cost = {"xla_bytes_per_env_step": float(ca.get("bytes accessed", float("nan"))) / n,
