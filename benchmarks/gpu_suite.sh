@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -118,6 +118,21 @@ for s in "${steps[@]}"; do
       run 50 python3 -m benchmarks.train_throughput --n-envs 65536 131072 262144 --memory-only --no-env-only \
         --name train_memory_issue22
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16d.tar" benchmarks/results/*issue16d* \
+        benchmarks/results/*issue22* 2>/dev/null; fi ;;
+    issue16e)  # the second call beside issue16d: 1,000 held-out maps on the other eight families (the
+      # checkpoint CKPT16 and the belief planner), then issue 22's near-box vs all-box env rows and the peers
+      run ${GEN16_LIMIT:-300} python3 -m benchmarks.generalization --run "${CKPT16:-/tmp/runs16d/generalist}" \
+        --methods learner belief_planner --maps ${MAPS16:-1000} --families maze traps serpentine thesis-250 \
+        thesis-250-dynamic traps-250 clutter-250 serpentine-250 --name generalization_issue16e
+      run 70 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes --n-envs 4096 65536 262144 \
+        --steps 100 --repeats 3 --map-pool 4096 --name env_throughput_issue22_thesis-250_near
+      run 70 env JAXNAV_NEAR_BOXES=0 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes \
+        --n-envs 4096 65536 262144 --steps 100 --repeats 3 --map-pool 4096 --name env_throughput_issue22_thesis-250_all
+      ls .whl/jaxmarl-*.whl >/dev/null 2>&1 && pip install -q --no-deps .whl/jaxmarl-*.whl .whl/jaxtyping-*.whl \
+        .whl/wadler_lindig-*.whl 2>&1 | grep -v -i warn | tail -2
+      python3 -c "import jaxmarl" >/dev/null 2>&1 && run 80 python3 -m benchmarks.peers --skip-train --n-envs 4096 65536 \
+        --repeats 3 --jaxnav-profiles thesis-250 small --no-jaxmarl-step --name peers_issue22
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16e.tar" benchmarks/results/*issue16e* \
         benchmarks/results/*issue22* 2>/dev/null; fi ;;
     *) echo "unknown step $s" ;;
   esac
