@@ -130,8 +130,27 @@ def _with_preset(cfg, preset: str):
     return dataclasses.replace(cfg, **keep)
 
 
+def _registry() -> tyro.constructors.ConstructorRegistry:
+    """tyro rules for config types that its defaults parse too narrowly: ``NNQLConfig.hidden``
+    (``nnql.HiddenLayers``) takes ``8``, ``8 8`` or ``8,8`` (``nnql.parse_hidden``)."""
+    from jaxnav.learners import nnql
+
+    registry = tyro.constructors.ConstructorRegistry()
+
+    @registry.primitive_rule
+    def _hidden(info: tyro.constructors.PrimitiveTypeInfo):
+        if info.type != nnql.HiddenLayers:
+            return None
+        return tyro.constructors.PrimitiveConstructorSpec(
+            nargs="+", metavar="INT[,INT...]", instance_from_str=nnql.parse_hidden,
+            is_instance=lambda x: isinstance(x, int) or (isinstance(x, tuple) and all(isinstance(i, int) for i in x)),
+            str_from_instance=lambda x: [str(x)] if isinstance(x, int) else [",".join(map(str, x))])
+
+    return registry
+
+
 def _main(argv=None) -> int:
-    args = tyro.cli(_args_class(), args=argv)
+    args = tyro.cli(_args_class(), args=argv, registry=_registry())
     from jaxnav.run import checkpoint, files
 
     checkpoint.quiet()

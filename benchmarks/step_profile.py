@@ -15,9 +15,11 @@ A part's share is its rung's time minus the rung before, over the full step's. R
 parts off by handing the real ``_step_env`` stand-ins (a constant observation, a constant
 clearance, no swept test), so every rung runs the project's own code.
 
-Also reported: the full step's traffic floor, 2 x the EnvState bytes per env per step (read and
-written once: what the step must move at least), as a fraction of the card's memory bandwidth, and
-XLA's own cost analysis of one compiled step (``bytes accessed``, ``flops``; per env).
+Also reported: XLA's own cost analysis of one compiled full step (``bytes accessed``, ``flops``;
+per env) and the bandwidth that traffic takes at the measured step time, as a fraction of the
+card's peak. (Not 2 x the EnvState: the map, 62 KB of the 63 KB, rides in the carry untouched, and
+the step reads only the boxes near the robot; the first version of this report used that bound,
+which came out above 100% of the card's peak.)
 
     python -m benchmarks.step_profile --n-envs 4096 65536 262144     # a GPU; saves results
     python -m benchmarks.step_profile --quick                        # smoke test, no files
@@ -95,6 +97,15 @@ def make_rollout(step, params, n: int, steps: int):
     return common.make_rollout(_Rung(step), params, n, steps)
 
 
+def notes_line(r: dict) -> str:
+    """The reading of one N's full step: XLA's traffic and flops per env and the bandwidth they take."""
+    return (f"- N = {r['n_envs']}: EnvState {r['state_bytes_per_env'] / 1024:.1f} KiB/env; XLA cost analysis of one "
+            f"step: {r.get('xla_bytes_per_env_step', float('nan')) / 1024:.1f} KiB accessed, "
+            f"{r.get('xla_flops_per_env_step', float('nan')):.0f} flops per env; at the measured step time that "
+            f"traffic is {r['xla_traffic_bytes_per_s'] / 1e9:.0f} GB/s = {100 * r['xla_traffic_of_peak']:.1f}% of the "
+            f"card's peak bandwidth")
+
+
 def main(argv=None):
     args = parse_args(argv)
     if args.quick:
@@ -131,9 +142,9 @@ def main(argv=None):
                          "env_steps_per_s": n / times[rung], "part_us": 1e6 * (times[rung] - prev),
                          "part_share": (times[rung] - prev) / full})
             prev = times[rung]
-        floor = 2.0 * state_bytes * n / full  # bytes/s the full step moves at least
-        rows[-1].update({"state_bytes_per_env": state_bytes, "traffic_floor_bytes_per_s": floor,
-                         "traffic_floor_of_peak": floor / peak if peak else float("nan"), **cost})
+        bw = cost.get("xla_bytes_per_env_step", float("nan")) * n / full  # bytes/s of XLA's account
+        rows[-1].update({"state_bytes_per_env": state_bytes, "xla_traffic_bytes_per_s": bw,
+                         "xla_traffic_of_peak": bw / peak if peak else float("nan"), **cost})
     lines = ["| N | rung (adds) | µs / step (all N) | env steps/s | part µs | share of full |",
              "|---:|---|---:|---:|---:|---:|"]
     for r in rows:
@@ -142,11 +153,7 @@ def main(argv=None):
     extra = []
     for r in rows:
         if r["rung"] == "full":
-            extra.append(f"- N = {r['n_envs']}: EnvState {r['state_bytes_per_env'] / 1024:.1f} KB/env; traffic floor "
-                         f"(2 x state per step) {r['traffic_floor_bytes_per_s'] / 1e9:.0f} GB/s = "
-                         f"{100 * r['traffic_floor_of_peak']:.1f}% of the card's peak; XLA cost analysis of one step: "
-                         f"{r.get('xla_bytes_per_env_step', float('nan')) / 1024:.1f} KB accessed, "
-                         f"{r.get('xla_flops_per_env_step', float('nan')):.0f} flops per env")
+            extra.append(notes_line(r))
     table = "\n".join(lines)
     print(table)
     print("\n".join(extra))

@@ -340,7 +340,7 @@ class NavEnv:
     # -- the safe-state rule ----------------------------------------------------------------
     def safe_action(self, state: EnvState) -> jax.Array:
         """Thesis §5.3.6: the goal-seeking action (turn nearest the goal, step forward)."""
-        return world.goal_seeking_action(state.pos, state.theta, state.target)
+        return world.goal_seeking_action(state.pos, state.theta, state.target, self.default_params.drive)
 
     def is_safe(self, state: EnvState, params: EnvParams | None = None) -> jax.Array:
         """True where the safe-state rule drives (SS and the rule switched on)."""

@@ -250,7 +250,7 @@ class GuidedEnv(bl.BeliefEnv):
 
     # -- the safe-state rule, aimed at the waypoint -------------------------------------------------
     def safe_action(self, state: bl.BeliefState) -> jax.Array:
-        return world.goal_seeking_action(state.env.pos, state.env.theta, state.plan.waypoint)
+        return world.goal_seeking_action(state.env.pos, state.env.theta, state.plan.waypoint, self.default_params.drive)
 
     def apply_safe_rule(self, state: bl.BeliefState, action, params=None, obs=None):
         """The executed action: the waypoint-seeking rule in SS, else ``action``; then the shield

@@ -219,6 +219,7 @@ def validate_params(p: EnvParams) -> None:
     need(p.d_win > 0, f"d_win={p.d_win}: must be > 0")
     need(p.max_steps >= 1, f"max_steps={p.max_steps}: must be >= 1")
     need(p.reward in ("thesis", "sparse"), f"reward={p.reward!r}: allowed values are 'thesis', 'sparse'")
+    need(p.drive in ("diff", "omni"), f"drive={p.drive!r}: allowed values are 'diff', 'omni'")
     need(p.progress_weight >= 0, f"progress_weight={p.progress_weight}: must be >= 0")
     need(p.num_rays >= 1, f"num_rays={p.num_rays}: must be an integer >= 1")
     need(0.0 < p.ray_fov_deg <= 360.0, f"ray_fov_deg={p.ray_fov_deg}: must be in (0, 360]")

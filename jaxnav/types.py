@@ -102,7 +102,13 @@ class EnvParams:
     # the observation has 2·num_rays + 2 values (20 for 9 rays: the learners assume 9).
     num_rays: int = struct.field(pytree_node=False, default=NUM_RAYS)  # rays of the range sensor
     ray_fov_deg: float = struct.field(pytree_node=False, default=360.0)  # 360: evenly around, ray 0 ahead, 360/num_rays apart counter-clockwise; < 360: num_rays evenly from -fov/2 to +fov/2, both ends included
-    # Motion model (wheel slip, thesis §4.5.1).
+    # Motion model (wheel slip, thesis §4.5.1). drive="diff": eq. 5.12, turn by the action's angle,
+    # then step along the new heading; "omni": Robotino's holonomic drive (thesis §3: three omni
+    # wheels, (vx, vy, omega) commands): the same 8 actions as body-frame moves, one step along the
+    # action's direction relative to the heading while the heading stays (omega = 0). The moved
+    # point is the same as "diff"'s, so every safety test of a step holds for both; the heading
+    # (and with it where the rays point) differs.
+    drive: str = struct.field(pytree_node=False, default="diff")
     heading_noise: float = struct.field(pytree_node=False, default=0.0)  # std of the executed turn error (rad)
     step_noise: float = struct.field(pytree_node=False, default=0.0)  # std of the executed step, as a fraction of step_length
     # Collisions: True = the disc swept along each step is tested against the boxes (exact; a 1 m

@@ -28,6 +28,8 @@ def motion(key: jax.Array, pos: jax.Array, theta: jax.Array, action: jax.Array, 
     """Eq. 5.12: turn by the action's angle, then one step (B: one step back, no turn).
 
     Optional wheel slip (thesis §4.5.1): Gaussian turn error and step-length error.
+    ``params.drive == "omni"`` (Robotino's holonomic drive): the same step along the direction
+    heading + the action's angle (+ the slip's error), the heading unchanged and no turn counted.
     Returns (new pos [2], new heading, |turn| rad, distance moved m).
     """
     turn = TURNS[action]
@@ -36,9 +38,11 @@ def motion(key: jax.Array, pos: jax.Array, theta: jax.Array, action: jax.Array, 
         k1, k2 = jax.random.split(key)
         turn = turn + params.heading_noise * jax.random.normal(k1)
         step = step * (1.0 + params.step_noise * jax.random.normal(k2))
-    theta = wrap_angle(theta + turn)
-    pos = pos + step * geometry.unit(theta)
-    return pos, theta, jnp.abs(turn), jnp.abs(step)
+    direction = wrap_angle(theta + turn)
+    pos = pos + step * geometry.unit(direction)
+    if params.drive == "omni":
+        return pos, theta, jnp.zeros_like(turn), jnp.abs(step)
+    return pos, direction, jnp.abs(turn), jnp.abs(step)
 
 
 def clearance(pos: jax.Array, m: Map, discs: Discs, params: EnvParams) -> jax.Array:
@@ -122,10 +126,15 @@ def sparse_reward(p: jax.Array) -> jax.Array:
     return jnp.where(p == WS, 1.0, jnp.where(p == FS, -1.0, 0.0)).astype(jnp.float32)
 
 
-def goal_seeking_action(pos: jax.Array, theta: jax.Array, target: jax.Array) -> jax.Array:
-    """Thesis §5.3.6 safe-state rule: the forward action whose turn points nearest the goal."""
+def goal_seeking_action(pos: jax.Array, theta: jax.Array, target: jax.Array, drive: str = "diff") -> jax.Array:
+    """Thesis §5.3.6 safe-state rule: the forward action whose turn points nearest the goal.
+
+    ``drive="omni"`` (``EnvParams.drive``): the heading never turns, so the action whose motion
+    direction (B: straight back) points nearest the goal, among all 8 (forward ones alone cannot
+    head for a goal more than 60 deg off the fixed heading)."""
     bearing = jnp.arctan2(target[1] - pos[1], target[0] - pos[0])
-    err = jnp.abs(wrap_angle(bearing - (theta + TURNS[:FORWARD_ACTIONS])))
+    dirs = MOTION_HEADING if drive == "omni" else TURNS[:FORWARD_ACTIONS]
+    err = jnp.abs(wrap_angle(bearing - (theta + dirs)))
     return jnp.argmin(err).astype(jnp.int32)
 
 

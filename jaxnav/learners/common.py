@@ -56,6 +56,9 @@ class LearnerConfig:
     """floor of ε (Table 5.3)"""
     safe_rule: bool = True
     """thesis §5.3.6: the goal-seeking rule drives in SS and those steps are not trained on"""
+    drive: Literal["diff", "omni"] = "diff"
+    """motion model (``EnvParams.drive``): 'diff' turns by the action's angle then steps (eq. 5.12);
+    'omni' is Robotino's holonomic drive: the 8 actions as body-frame moves, the heading kept"""
     maps_refresh_every: int = 0
     """update steps between redraws of all training maps (0 = keep the first maps)"""
     reward: Literal["thesis", "sparse"] = "thesis"
@@ -99,6 +102,7 @@ class LearnerConfig:
         need(self, self.exploration in ("boltzmann", "epsilon"), "exploration", "'boltzmann', 'epsilon'")
         need(self, self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
         need(self, self.obs in ("reactive", "guided"), "obs", "'reactive', 'guided'")
+        need(self, self.drive in ("diff", "omni"), "drive", "'diff', 'omni'")
         need(self, self.guide_to in ("waypoint", "goal"), "guide_to", "'waypoint', 'goal'")
         need(self, self.progress_weight >= 0, "progress_weight", ">= 0")
         need(self, self.backend in BACKENDS, "backend", ", ".join(map(repr, BACKENDS)))

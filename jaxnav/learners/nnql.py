@@ -12,11 +12,15 @@ Decisions the thesis leaves open (docs/DESIGN.md):
   of Table 5.1's rewards; targets are clipped to [−1, 1] and mapped back to [0, 1].
 - Exploration decays per *round* (completed episodes / N robots), see ``exploration.decayed``.
 - Truncated episodes bootstrap from ``info["final_observation"]``; WS/FS are terminal.
+
+Thesis options (issue 19): ``hidden=(8, 8)`` (``--nnql.hidden 8,8``) is eq. 5.8's two hidden layers;
+``b_instinct`` makes B the instinct of L1027, not learned, firing only when no forward step is safe.
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
-from typing import Any, Literal, Optional
+from typing import Any, Literal, Optional, Tuple, Union
 
 import flax.linen as nn
 import jax
@@ -25,10 +29,33 @@ import optax
 from flax import struct
 
 from jaxnav.sensors import require_thesis_rays
-from jaxnav.types import ACTION_NAMES, NUM_ACTIONS, EnvState
-from jaxnav import replay
+from jaxnav.types import ACTION_B, ACTION_NAMES, FORWARD_ACTIONS, NUM_ACTIONS, NUM_RAYS, EnvState
+from jaxnav import replay, world
 from jaxnav.checks import require_option as need
 from jaxnav.learners.common import LearnerConfig, ParallelEnvs, train_fn
+
+
+def hidden_layers(hidden) -> tuple:
+    """The hidden-layer widths of ``NNQLConfig.hidden`` as a tuple: an int h is one layer ``(h,)``."""
+    return (hidden,) if isinstance(hidden, int) else tuple(hidden)
+
+
+def _hidden_ok(hidden) -> bool:
+    ints = hidden_layers(hidden) if isinstance(hidden, (int, tuple, list)) else ()
+    return (not isinstance(hidden, bool) and len(ints) >= 1
+            and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in ints))
+
+
+def parse_hidden(tokens: list) -> Union[int, Tuple[int, ...]]:
+    """``--nnql.hidden`` tokens -> an int (one value) or a tuple (several): ``8``, ``8 8`` and ``8,8``
+    all parse (commas and spaces both separate); an empty value gives ``()``, refused by ``validate``."""
+    vals = tuple(int(p) for t in tokens for p in re.split(r"[,\s]+", str(t).strip()) if p)
+    return vals[0] if len(vals) == 1 else vals
+
+
+# The type of ``NNQLConfig.hidden``: one width or one per hidden layer. On the command line
+# (``train.py``'s tyro registry, which uses ``parse_hidden``) ``8``, ``8 8`` and ``8,8`` all parse.
+HiddenLayers = Union[int, Tuple[int, ...]]
 
 
 @dataclass(frozen=True)
@@ -40,8 +67,10 @@ class NNQLConfig(LearnerConfig):
     """initial Boltzmann temperature T (Q scaled to [0, 1])"""
     temperature_min: float = 0.02
     """floor of T (a floor too low lets the greedy policy drift late in training)"""
-    hidden: int = 8
-    """hidden width of the Q-network (thesis: 8)"""
+    hidden: HiddenLayers = 8
+    """hidden layer width(s) of the Q-network: an int for one hidden layer (thesis eq. 5.9/5.17: 8), or one
+    width per hidden layer (eq. 5.8 has two: ``--nnql.hidden 8,8`` or ``--nnql.hidden 8 8``; in Python
+    ``hidden=(8, 8)``); every width an integer >= 1. A list (config.json) is read as a tuple"""
     obs_layout: Literal["thesis20", "thesis16"] = "thesis20"
     """network inputs: all 20 values of eq. 5.13, or the thesis's stated 16 (wall flags of the 5 front rays only)"""
     action_set: Literal["all8", "five"] = "all8"
@@ -80,6 +109,16 @@ class NNQLConfig(LearnerConfig):
     """with demos: DQfD large-margin l on expert actions, in network units (0 = no margin term)"""
     demo_margin_weight: float = 1.0
     """with demos: weight of the large-margin loss"""
+    b_instinct: bool = False
+    """B as an "instinct" (thesis L1027, §5.3.2: reversing "is only carried out when a robot has no alternate
+    route ... this activity has not been taken seriously in the autonomous learning processes"): the policy
+    (greedy and exploring) chooses among the network's forward actions only (B's Q-value is ignored), and B
+    replaces its choice when none of those forward actions is safe by the robot's own rays (``step_safe``);
+    B steps are not trained on. Then the safe-state rule as always"""
+
+    def __post_init__(self):
+        if isinstance(self.hidden, list):  # config.json stores a tuple as a list
+            object.__setattr__(self, "hidden", tuple(self.hidden))
 
     def validate(self) -> "NNQLConfig":
         self.validate_common()
@@ -88,7 +127,8 @@ class NNQLConfig(LearnerConfig):
         need(self, self.activation in ("sigmoid", "relu"), "activation", "'sigmoid', 'relu'")
         need(self, self.optimizer in ("sgd", "adam"), "optimizer", "'sgd', 'adam'")
         need(self, self.replay_targets in ("stored", "recomputed"), "replay_targets", "'stored', 'recomputed'")
-        need(self, self.hidden >= 1, "hidden", "integers >= 1")
+        need(self, _hidden_ok(self.hidden), "hidden",
+             "an integer >= 1 or a non-empty tuple of integers >= 1 (one hidden layer each, e.g. 8,8)")
         need(self, 0.0 < self.beta <= 1.0, "beta", "(0, 1]")
         need(self, self.lr > 0, "lr", "> 0")
         need(self, self.lr_end > 0, "lr_end", "> 0")
@@ -168,9 +208,12 @@ FIVE_ACTIONS = (ACTION_NAMES.index("F"), ACTION_NAMES.index("L30"), ACTION_NAMES
 
 
 class QNetwork(nn.Module):
-    """Eq. 5.9/5.10/5.17: 20 (or 16) → hidden → 8 (or 5), sigmoid output (Q scaled to [0, 1])."""
+    """Eq. 5.9/5.10/5.17: 20 (or 16) → hidden → 8 (or 5), sigmoid output (Q scaled to [0, 1]).
 
-    hidden: int = 8
+    ``hidden``: an int (one hidden layer) or a tuple of widths, one hidden layer each (eq. 5.8: two,
+    20 → 8 → 8 → 8). An int h builds the same layers (and parameter names) as ``(h,)``."""
+
+    hidden: Union[int, Tuple[int, ...]] = 8
     activation: str = "sigmoid"
     n_actions: int = NUM_ACTIONS
     head: str = "sigmoid"  # "logits": the raw output layer (behaviour cloning's softmax head, learners/bc.py)
@@ -178,7 +221,8 @@ class QNetwork(nn.Module):
     @nn.compact
     def __call__(self, x):
         act = nn.sigmoid if self.activation == "sigmoid" else nn.relu
-        x = act(nn.Dense(self.hidden)(x))
+        for width in hidden_layers(self.hidden):
+            x = act(nn.Dense(width)(x))
         x = nn.Dense(self.n_actions)(x)
         return x if self.head == "logits" else nn.sigmoid(x)
 
@@ -254,9 +298,34 @@ class NNQL(ParallelEnvs):
         return inv[action]
 
     def act(self, params, obs, env_state, key=None, explore=None):
-        """Alg. 5.4 line 10 (``key`` given: explore) or Alg. 5.5 line 11 (greedy), then the safe rule."""
-        a = self.choose(self.q_values(params, obs), key, explore)
+        """Alg. 5.4 line 10 (``key`` given: explore) or Alg. 5.5 line 11 (greedy), then the safe rule.
+        With ``b_instinct`` the policy's action comes from ``instinct_action``."""
+        q = self.q_values(params, obs)
+        if self.config.b_instinct:
+            return self.safe_rule(env_state, self.instinct_action(q, self.step_safe(obs), key, explore), obs)
+        a = self.choose(q, key, explore)
         return self.safe_rule(env_state, self.env_action(a), obs)
+
+    def step_safe(self, obs):
+        """Which of the 8 env actions' steps are safe by the robot's own rays: bool [.., 8].
+
+        Safe: the swept one-step path (``world.step_clearance`` on the readings D_t of ``obs``, the
+        same predicate the reactive controller and the path follower use) keeps more than ``d_col``
+        (the FS threshold of eq. 5.14) from every point the rays hit. The true map is not read."""
+        d = obs[..., :NUM_RAYS] * self.env_params.max_range
+        room = jnp.vectorize(lambda x: world.step_clearance(x, self.env_params), signature="(r)->(a)")(d)
+        return room > self.env_params.d_col
+
+    def instinct_action(self, q, step_safe, key=None, explore=None):
+        """``b_instinct`` (thesis L1027): env actions [N] from Q [N, 8 or 5] and ``step_safe`` [N, 8].
+
+        The greedy (``key`` None) or exploring choice is made over the network's forward actions only
+        (the 7 of eq. 5.12 without B, or the ``five``); B is taken instead where none of those forward
+        actions is safe (whether B's own step is safe or not: it is the emergency manoeuvre)."""
+        fwd = jnp.array(FIVE_ACTIONS if self.five else tuple(range(FORWARD_ACTIONS)), jnp.int32)
+        a = self.choose(q if self.five else q[..., :FORWARD_ACTIONS], key, explore)
+        a = self.env_action(a)  # forward choices index the env actions directly with all8
+        return jnp.where(jnp.any(step_safe[..., fwd], axis=-1), a, ACTION_B).astype(jnp.int32)
 
     def init_params(self, key: jax.Array, n_obs: int):
         """Initial network parameters for observations of ``n_obs`` values (20, eq. 5.13; more for the
@@ -380,18 +449,21 @@ class NNQL(ParallelEnvs):
         done_f = term.astype(jnp.float32)
         target = self._targets(rs.params, rs.target_params, reward, done_f, next_obs, q_sa)
         items = dict(obs=rs.obs, action=a_net, target=target, reward=reward, next_obs=next_obs, done=done_f)
-        return items, (obs, env_state, reward, term, trunc, info)
+        return items, action, (obs, env_state, reward, term, trunc, info)
 
     def step(self, rs: RunnerState, _=None):
         """One update step of Alg. 5.4 for all robots. Returns (state, per-step metrics).
 
-        Safe-state steps (driven by the rule) are not trained on (``learn = ~safe``)."""
+        Safe-state steps (driven by the rule) are not trained on (``learn = ~safe``), nor, with
+        ``b_instinct``, B steps (the instinct is not learned)."""
         c = self.config
         key, k_act, k_env, k_sgd = jax.random.split(rs.key, 4)
         explore = self.exploration_value(rs.episodes)
         safe = self.is_safe(rs.env_state)
-        items, (obs, env_state, reward, term, trunc, info) = self._collect(rs, k_act, k_env, explore, safe)
+        items, action, (obs, env_state, reward, term, trunc, info) = self._collect(rs, k_act, k_env, explore, safe)
         learn = ~safe
+        if c.b_instinct:
+            learn = learn & (action != ACTION_B)
         if c.replay_capacity > 0:
             buf = replay.add(rs.buffer, learn, **items)
             ready = buf.count >= c.learning_starts

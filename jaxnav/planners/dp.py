@@ -61,6 +61,11 @@ they cannot keep an evaluation from converging). Improper parts of a policy (cyc
 values every evaluation sweep until improvement leaves them. On a thesis-250 map PI needs ~180
 rounds and ~2900 sweeps against ~250 sweeps of VI (benchmarks/dp_throughput.py).
 
+Stochastic policies (eq. 4.7, 4.9): ``policy_evaluation(pi, ...)`` evaluates π(a|s) given as
+probabilities [8, H, W] over the moves (V(s) = sum_a π(a|s) Q(s, a), the same sweep loop as policy
+iteration's evaluation; a one-hot π is that deterministic evaluation), and ``advantage(v, ...)`` is
+A(s, a) = Q(s, a) − V(s) from one backup of V (costs: negative = better than π on average).
+
 Speed: the unbatched functions work on [H, W] arrays. Under ``jax.vmap``, ``value_iteration``
 lays the maps out batch-last ([H, W, B]: every shifted read is a contiguous SIMD vector of maps)
 through ``grid.batch_last_vmap``; on the CPU the batch goes in chunks of ``_CPU_CHUNK`` = 8 maps
@@ -380,6 +385,92 @@ def _policy_backup(v: jax.Array, fp: jax.Array, pi: jax.Array, cfg: DPConfig) ->
     return out
 
 
+def _stochastic_backup(v: jax.Array, fp: jax.Array, pi: jax.Array, cfg: DPConfig) -> jax.Array:
+    """Eq. 4.7: V'(s) = sum_a π(a|s) Q(s, a) (cells), for [H, W] arrays and π [8, H, W]. Moves of
+    probability 0 add nothing (even where their Q is +inf: not allowed)."""
+    q = _q_cells(v, fp, cfg.slip, cfg.gamma)
+    out = jnp.where(pi[0] > 0, pi[0] * q[0], 0.0)
+    for k in range(1, NUM_MOVES):
+        out = out + jnp.where(pi[k] > 0, pi[k] * q[k], 0.0)
+    return out
+
+
+def _evaluate(v: jax.Array, backup, active: jax.Array, tol: jax.Array, k: int, max_sweeps: int):
+    """Policy evaluation sweeps ``v <- backup(v)`` on the ``active`` cells (the others keep ``v``),
+    ``k`` per ``while_loop`` trip, until the largest change of a trip's last sweep is <= ``tol`` or
+    ``max_sweeps`` sweeps ran. Returns (V, converged bool [], sweeps int32 [])."""
+
+    def one(_, c):  # one loop body = one compiled sweep (see _vi_loop)
+        new = jnp.where(active, backup(c[0]), c[0])
+        return new, jnp.max(jnp.where(active, jnp.abs(new - c[0]), 0.0))
+
+    def trip(c):
+        v, _, n = c
+        new, delta = jax.lax.fori_loop(0, k, one, (v, jnp.float32(0.0)))
+        return new, delta <= tol, n + k
+
+    return jax.lax.while_loop(lambda c: ~c[1] & (c[2] < max_sweeps), trip, (v, jnp.bool_(False), jnp.int32(0)))
+
+
+def allowed_moves(free: jax.Array) -> jax.Array:
+    """bool [8, H, W]: move k (``MOVES``) is allowed from the cell (see the module docstring); the
+    support a stochastic policy of ``policy_evaluation`` may use."""
+    return jnp.stack(_allowed(_pad(jnp.asarray(free, bool), False)))
+
+
+def policy_evaluation(pi: jax.Array, free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPConfig(),
+                      resolution: float = 1.0):
+    """Eq. 4.7: V^π of a stochastic policy π(a|s) on the grid MDP of ``free`` (module docstring),
+    as a cost-to-go: V(s) = sum_a π(a|s) sum_s' T(s, a, s') [c(s, a, s') + gamma V(s')].
+
+    The thesis's r (a reward) is the move cost c here, as everywhere in this module, so V is the
+    expected discounted cost (metres with gamma = 1). Jacobi sweeps of that backup (the same sweep
+    loop as ``policy_iteration``'s deterministic evaluation, eq. 4.26, which is the one-hot case),
+    from policy iteration's V_0 (``_pi_init``), until the largest change of a checked sweep is <=
+    ``cfg.tol`` or after ``cfg.max_iters`` sweeps. The goal is absorbing (V = 0); blocked cells and
+    cells that cannot reach the goal at all are +inf, as in ``value_iteration``; with gamma = 1 a
+    policy that reaches the goal with probability < 1 from a cell has V = +inf there in principle,
+    and its sweeps rise until ``max_iters``.
+
+    Args:
+      pi: float [8, H, W], π(a|s) over ``MOVES`` per cell (each free non-goal cell's column sums to 1);
+        mass on a move that is not allowed (``allowed_moves``) makes V = +inf there. Ignored on the
+        goal and on blocked cells.
+      free, goal_cell, cfg, resolution: as ``value_iteration`` (``cfg`` and ``resolution`` static).
+    Returns:
+      (V float32 [H, W] metres, sweeps int32 [], converged bool []). jit- and vmap-able.
+    """
+    cfg.validate()
+    free = jnp.asarray(free, bool)
+    goal_cell = jnp.asarray(goal_cell, jnp.int32)
+    pi = jnp.asarray(pi, jnp.float32)
+    fp = _pad(free, False)
+    v0, active = _pi_init(free, goal_cell, cfg.gamma)
+    tol = jnp.float32(cfg.tol / resolution)
+    v, conv, sweeps = _evaluate(v0, lambda x: _stochastic_backup(x, fp, pi, cfg), active, tol, cfg.sweeps_per_check,
+                                cfg.max_iters)
+    return _to_metres(v, float(resolution)), sweeps, conv
+
+
+def advantage(v: jax.Array, free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPConfig(),
+              resolution: float = 1.0) -> jax.Array:
+    """Eq. 4.9: A(s, a) = Q(s, a) − V(s), float32 [8, H, W] metres, with Q from ``q_values`` (one
+    backup of ``v``).
+
+    With ``v`` = V^π (``policy_evaluation``), A^π: sum_a π(a|s) A(s, a) = 0 on every cell that π
+    evaluates. Costs, not rewards: a negative advantage is a move better than π's average; with
+    ``v`` = V* (``value_iteration``) A >= 0 and 0 at the optimal moves. The goal is absorbing (every
+    move stays at cost 0): A = 0 there. +inf where the move is not allowed or V or Q is not finite.
+    """
+    free = jnp.asarray(free, bool)
+    goal_cell = jnp.asarray(goal_cell, jnp.int32)
+    v = jnp.asarray(v, jnp.float32)
+    q = q_values(v, free, cfg, resolution)
+    a = jnp.where(jnp.isfinite(q) & jnp.isfinite(v)[None], q - v[None], _INF)
+    goal = _goal_mask(free.shape, goal_cell) & free
+    return jnp.where(goal[None], 0.0, a)
+
+
 def policy_iteration(free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPConfig(), resolution: float = 1.0):
     """Thesis Alg. 4.1 on the grid MDP of ``free`` (see the module docstring).
 
@@ -396,21 +487,9 @@ def policy_iteration(free: jax.Array, goal_cell: jax.Array, cfg: DPConfig = DPCo
     tol = jnp.float32(cfg.tol / resolution)
     k = cfg.sweeps_per_check
 
-    def evaluate(v, pi):
-        def one(_, c):  # one loop body = one compiled sweep (see _vi_loop)
-            new = jnp.where(active, _policy_backup(c[0], fp, pi, cfg), c[0])
-            return new, jnp.max(jnp.where(active, jnp.abs(new - c[0]), 0.0))
-
-        def trip(c):
-            v, _, n = c
-            new, delta = jax.lax.fori_loop(0, k, one, (v, jnp.float32(0.0)))
-            return new, delta <= tol, n + k
-
-        return jax.lax.while_loop(lambda c: ~c[1] & (c[2] < cfg.eval_iters), trip, (v, jnp.bool_(False), jnp.int32(0)))
-
     def body(c):
         v, pi, _, rounds, sweeps = c
-        v, ev_conv, n = evaluate(v, pi)
+        v, ev_conv, n = _evaluate(v, lambda x: _policy_backup(x, fp, pi, cfg), active, tol, k, cfg.eval_iters)
         q = jnp.stack(_q_cells(v, fp, cfg.slip, cfg.gamma))
         new_pi = _greedy(q, active, pi)
         stable = jnp.all(new_pi == pi)

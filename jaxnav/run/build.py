@@ -28,8 +28,9 @@ ALGOS = {
 
 def make_env(config, env_overrides: dict | None = None):
     """``(env, env_params)`` of a learner config: its profile and backend, with the learner's
-    reward settings and safe-state rule written into ``EnvParams`` (plus ``env_overrides``)."""
-    overrides = dict(reward=config.reward, progress_weight=config.progress_weight, **(env_overrides or {}))
+    reward settings, drive and safe-state rule written into ``EnvParams`` (plus ``env_overrides``)."""
+    overrides = {"reward": config.reward, "progress_weight": config.progress_weight,
+                 "drive": getattr(config, "drive", "diff"), **(env_overrides or {})}
     env, params = jaxnav.make(config.env, backend=config.backend, **overrides)
     if not config.safe_rule:
         params = params.replace(safe_rule=False)
