@@ -10,6 +10,12 @@
 #   fits, and timed where it fits; benchmarks.peers --skip-train if jaxmarl is installed.
 set -u
 cd "$(dirname "$0")/.."  # the repository root: the scripts run as modules of the benchmarks package
+# Wheels carried in .whl/ (the device image lacks tyro and the peers): installed into /tmp/site, on
+# PYTHONPATH (the image's site-packages may not be writable: a plain `pip install` failed there).
+wheels() { local w=(); for n in "$@"; do w+=(.whl/$n-*.whl); done; ls "${w[@]}" >/dev/null 2>&1 || return 1
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site "${w[@]}" \
+    2>&1 | grep -v -i warn | tail -2; export PYTHONPATH=/tmp/site${PYTHONPATH:+:$PYTHONPATH}; }
+python3 -c "import tyro" >/dev/null 2>&1 || wheels tyro docstring_parser typeguard || echo "=== tyro missing: train.py steps will fail"
 export PYTHONUNBUFFERED=1
 steps=("$@")
 [ ${#steps[@]} -eq 0 ] && steps=(train env learn dp ablate mjx compare)
@@ -50,8 +56,7 @@ for s in "${steps[@]}"; do
       if [ -n "${ISSUE22_MAZE:-}" ]; then env22 45 maze near; env22 45 maze all JAXNAV_NEAR_BOXES=0; fi
       run 120 python3 -m benchmarks.step_profile --n-envs 4096 65536 262144 --name step_profile_issue22
       # the peers (not on the device image): wheels carried in .whl/ (pip download --no-deps jaxmarl==0.2.0 jaxtyping wadler_lindig)
-      ls .whl/jaxmarl-*.whl >/dev/null 2>&1 && pip install -q --no-deps .whl/jaxmarl-*.whl .whl/jaxtyping-*.whl \
-        .whl/wadler_lindig-*.whl 2>&1 | grep -v -i warn | tail -2
+      wheels jaxmarl jaxtyping wadler_lindig
       if [ -f benchmarks/peers.py ] && python3 -c "import jaxmarl" >/dev/null 2>&1; then
         run 90 python3 -m benchmarks.peers --skip-train --n-envs 4096 65536 --repeats 3 --jaxnav-profiles thesis-250 small \
           --no-jaxmarl-step --name peers_issue22
@@ -128,8 +133,7 @@ for s in "${steps[@]}"; do
         --steps 100 --repeats 3 --map-pool 4096 --name env_throughput_issue22_thesis-250_near
       run 70 env JAXNAV_NEAR_BOXES=0 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes \
         --n-envs 4096 65536 262144 --steps 100 --repeats 3 --map-pool 4096 --name env_throughput_issue22_thesis-250_all
-      ls .whl/jaxmarl-*.whl >/dev/null 2>&1 && pip install -q --no-deps .whl/jaxmarl-*.whl .whl/jaxtyping-*.whl \
-        .whl/wadler_lindig-*.whl 2>&1 | grep -v -i warn | tail -2
+      wheels jaxmarl jaxtyping wadler_lindig
       python3 -c "import jaxmarl" >/dev/null 2>&1 && run 80 python3 -m benchmarks.peers --skip-train --n-envs 4096 65536 \
         --repeats 3 --jaxnav-profiles thesis-250 small --no-jaxmarl-step --name peers_issue22
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16e.tar" benchmarks/results/*issue16e* \

@@ -36,6 +36,11 @@ def parse_args(argv=None):
                    help="filters whose throughput is measured (none: skip)")
     p.add_argument("--particles", type=int, default=1024, help="particles per robot (throughput)")
     p.add_argument("--throughput-robots", type=int, default=64)
+    p.add_argument("--kidnap-at", type=int, default=None, metavar="T",
+                   help="carry every robot to a random free pose and heading at step T, unknown to the filter "
+                        "(the kidnapped robot); the error curve then also counts steps from T")
+    p.add_argument("--p-kidnap", type=float, default=0.0,
+                   help="LocalizationConfig.p_kidnap: the filter's share of uniform jumps per step (0: the plain T)")
     p.add_argument("--seed", type=int, default=0)
     common.add_output_args(p, "localization", "smoke test: 4 maps, 40 steps, no result files unless --save")
     return p.parse_args(argv)
@@ -59,8 +64,10 @@ def make_env(name: str, max_steps, noise: bool):
     return env, params
 
 
-def make_runner(env, params, loc, rule: str, max_steps: int):
-    """``run(keys) -> (outcome dict [N], errors [max_steps + 1, N] (nan once finished))``, jitted."""
+def make_runner(env, params, loc, rule: str, max_steps: int, kidnap_at: int | None = None):
+    """``run(keys) -> (outcome dict [N], errors [max_steps + 1, N] (nan once finished))``, jitted.
+    ``kidnap_at``: at that step every robot is carried to another random start pose (heading
+    uniform), which its filter is not told."""
     import jax
     import jax.numpy as jnp
 
@@ -97,9 +104,13 @@ def make_runner(env, params, loc, rule: str, max_steps: int):
     @jax.jit
     def run(keys):
         n = keys.shape[0]
-        k_map, k_start, k_theta, k_ep = (jax.vmap(lambda k, i=i: jax.random.fold_in(k, i))(keys) for i in range(4))
+        k_map, k_start, k_theta, k_ep, k_kid = (jax.vmap(lambda k, i=i: jax.random.fold_in(k, i))(keys)
+                                                for i in (0, 1, 2, 3, 5))
         maps, discs = jax.vmap(env.new_map, in_axes=(0, None))(k_map, params)
         maps = jax.vmap(random_start)(k_start, maps)
+        kid_pos = jax.vmap(random_start)(k_kid, maps).start  # where a kidnapping carries the robot
+        kid_theta = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 1), (), minval=-jnp.pi,
+                                                          maxval=jnp.pi))(k_kid)
         theta = jax.vmap(lambda k: jax.random.uniform(k, (), minval=-jnp.pi, maxval=jnp.pi))(k_theta)
         obs, st = jax.vmap(env.reset_episode, in_axes=(0, 0, 0, 0, None))(k_ep, maps, discs, theta, params)
         v = jax.vmap(planner.plan_one)(st.map)  # [N, 1, H, W]
@@ -112,8 +123,12 @@ def make_runner(env, params, loc, rule: str, max_steps: int):
             f = jax.vmap(loc.correct)(models, jax.vmap(loc.uniform_prior)(models), obs[:, :n_rays] * r_max)
             err0 = jax.vmap(error)(f, st.pos)
 
-        def body(carry, k):
+        def body(carry, xs):
+            k, t = xs
             obs, st, f, fin, out = carry
+            if kidnap_at is not None:  # the robot is carried off; the readings it acts on stay those before
+                kid = t == kidnap_at
+                st = st.replace(pos=jnp.where(kid, kid_pos, st.pos), theta=jnp.where(kid, kid_theta, st.theta))
             z = obs[:, :n_rays] * r_max
             if rule == "known":
                 a = jax.vmap(lambda vv, s: planner_action(vv, s, params))(v, st)
@@ -134,7 +149,8 @@ def make_runner(env, params, loc, rule: str, max_steps: int):
         zb, zi = jnp.zeros((n,), bool), jnp.zeros((n,), jnp.int32)
         out0 = {"success": zb, "collision": zb, "timeout": zb, "steps": zi}
         k_steps = jax.random.fold_in(keys[0], 4)  # keys[0] itself only ever feeds fold_in
-        (_, _, _, fin, out), errs = jax.lax.scan(body, (obs, st, f, zb, out0), jax.random.split(k_steps, max_steps))
+        (_, _, _, fin, out), errs = jax.lax.scan(body, (obs, st, f, zb, out0),
+                                                 (jax.random.split(k_steps, max_steps), jnp.arange(max_steps)))
         out["finished"] = fin
         return out, jnp.concatenate([err0[None], errs], axis=0)
 
@@ -187,12 +203,12 @@ def throughput(env, params, loc, robots: int, particles: int, steps: int, seed: 
     return rates
 
 
-def quantiles(errs, fin_steps):
+def quantiles(errs, fin_steps, steps=ERROR_STEPS):
     """Per error step t: (running robots, median, p90, share < 1 m) over the robots still driving."""
     import numpy as np
 
     rows = []
-    for t in ERROR_STEPS:
+    for t in steps:
         if t >= errs.shape[0]:
             break
         e = errs[t]
@@ -217,12 +233,15 @@ def main(argv=None):
     from jaxnav.localization import LocalizationConfig, Localizer
 
     env, params = make_env(args.env, args.max_steps, args.noise)
-    loc = Localizer(params, LocalizationConfig(n_headings=args.n_headings))
+    loc = Localizer(params, LocalizationConfig(n_headings=args.n_headings, p_kidnap=args.p_kidnap))
+    kid = args.kidnap_at
+    if kid is not None and not 0 <= kid < params.max_steps:
+        raise SystemExit(f"--kidnap-at={kid}: allowed values are 0 .. max_steps - 1 = {params.max_steps - 1}")
     keys = evaluation.heldout_keys(args.seed, args.maps)
     batch = min(args.batch, args.maps)
     rows, curves = [], {}
     for rule in args.rules:
-        run = make_runner(env, params, loc, rule, params.max_steps)
+        run = make_runner(env, params, loc, rule, params.max_steps, kid)
         t0 = time.perf_counter()
         outs, errs = [], []
         for i in range(0, args.maps, batch):
@@ -243,14 +262,19 @@ def main(argv=None):
         if rule != "known":
             curves[rule] = quantiles(err, out["steps"])
             row["error_curve"] = curves[rule]
+            if kid is not None:  # steps after the kidnapping (the error just after it is the jump's size)
+                after = quantiles(err, out["steps"], [kid + 1 + d for d in (0, 5, 10, 20, 50, 100)])
+                row["error_after_kidnap"] = [(r[0] - kid - 1,) + tuple(r[1:]) for r in after]
         rows.append(row)
         print({k: v for k, v in row.items() if k != "error_curve"}, flush=True)
     rates = throughput(env, params, loc, args.throughput_robots, args.particles, 2 if args.quick else 10, args.seed,
                        args.filters)
     print(rates, flush=True)
 
+    kid_txt = (f"; kidnapped at step {kid}, filter p_kidnap {args.p_kidnap}" if kid is not None else
+               (f"; filter p_kidnap {args.p_kidnap}" if args.p_kidnap else ""))
     lines = [f"Unknown start on `{args.env}` ({args.maps} held-out maps, {args.n_headings} headings, "
-             f"{'noisy' if args.noise else 'noise-free'} sensors and motion, max {params.max_steps} steps)", "",
+             f"{'noisy' if args.noise else 'noise-free'} sensors and motion, max {params.max_steps} steps{kid_txt})", "",
              "| rule | pose | success | collision | timeout | mean steps (successes) |", "|---|---|---|---|---|---|"]
     for r in rows:
         pose = "true pose" if r["rule"] == "known" else "belief, unknown start"
@@ -261,6 +285,12 @@ def main(argv=None):
                   "| step | robots | median (m) | p90 (m) | < 1 m |", "|---|---|---|---|---|"]
         for t, n, med, p90, share in curve:
             lines.append(f"| {t} | {n} | {med:.2f} | {p90:.2f} | {100 * share:.0f}% |")
+        after = next((r.get("error_after_kidnap") for r in rows if r["rule"] == rule), None)
+        if after:
+            lines += ["", f"The same after the kidnapping (steps since it; rule `{rule}`)", "",
+                      "| steps after | robots | median (m) | p90 (m) | < 1 m |", "|---|---|---|---|---|"]
+            for t, n, med, p90, share in after:
+                lines.append(f"| {t} | {n} | {med:.2f} | {p90:.2f} | {100 * share:.0f}% |")
     if rates:
         lines += ["", f"Filter throughput ({args.throughput_robots} robots, {args.particles} particles each, "
                   f"{jax.default_backend()})", "", "| filter | rate |", "|---|---|"]

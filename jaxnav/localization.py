@@ -115,6 +115,10 @@ class LocalizationConfig:
     field_factor: samples of the likelihood field per map cell (per axis).
     resample_threshold: the particle filter resamples when the effective sample size is below this
       fraction of the particles (1.0 = every step, 0.0 = never).
+    p_kidnap: probability per step that the robot is carried to a pose uniform over S (the kidnapped
+      robot): T becomes (1 - p_kidnap) T + p_kidnap U, rows still summing to 1, so a belief sure of a
+      wrong pose keeps mass everywhere and can recover; the particle filter redraws that share of its
+      particles uniformly (random particle injection). 0 = the plain motion model.
     """
 
     n_headings: int = 72
@@ -128,6 +132,7 @@ class LocalizationConfig:
     cell_factor: int = 1
     field_factor: int = 2
     resample_threshold: float = 0.5
+    p_kidnap: float = 0.0
 
     def validate(self) -> "LocalizationConfig":
         need = checker(self, "LocalizationConfig.")
@@ -143,6 +148,7 @@ class LocalizationConfig:
             need(is_int(getattr(self, name)) and getattr(self, name) >= 1, name, "integers >= 1")
         need(isinstance(self.resample_threshold, (int, float)) and 0.0 <= self.resample_threshold <= 1.0,
              "resample_threshold", "floats in [0, 1]")
+        need(isinstance(self.p_kidnap, (int, float)) and 0.0 <= self.p_kidnap < 1.0, "p_kidnap", "floats in [0, 1)")
         return self
 
 
@@ -557,6 +563,8 @@ class Localizer:
                 gw = g * wt[jj, dr + d, dc + d][:, None, None]
                 ok = model.free_to[dr + d, dc + d]
                 out = out + _shift(gw * ok, dr, dc) + gw * (1.0 - ok)
+        if self.cfg.p_kidnap > 0.0:  # the kidnap term of T: a share of the mass to a uniform pose
+            out = (1.0 - self.cfg.p_kidnap) * out + self.cfg.p_kidnap * jnp.sum(f) * self.uniform_prior(model)
         return out
 
     def log_likelihood(self, model: PoseModel, z: jax.Array) -> jax.Array:
@@ -661,12 +669,19 @@ class Localizer:
 
     def move_particles(self, key: jax.Array, model: PoseModel, p: Particles, action: jax.Array) -> Particles:
         """Each particle moved by the env's motion model (``world.motion``, with its slip noise); a
-        particle whose new cell is occupied or outside keeps its position (the blocked-move rule of T)."""
-        keys = jax.random.split(key, p.theta.shape[0])
-        pos, theta, _, _ = jax.vmap(world.motion, in_axes=(0, 0, 0, None, None))(keys, p.pos, p.theta, action,
-                                                                                self.params)
+        particle whose new cell is occupied or outside keeps its position (the blocked-move rule of T);
+        with ``p_kidnap`` each is redrawn uniformly over S with that probability."""
+        n = p.theta.shape[0]
+        k_move, k_jump, k_new = jax.random.split(key, 3)
+        pos, theta, _, _ = jax.vmap(world.motion, in_axes=(0, 0, 0, None, None))(jax.random.split(k_move, n), p.pos,
+                                                                                p.theta, action, self.params)
         ok = self._cell_free(model, pos)
-        return p.replace(pos=jnp.where(ok[:, None], pos, p.pos), theta=theta)
+        p = p.replace(pos=jnp.where(ok[:, None], pos, p.pos), theta=theta)
+        if self.cfg.p_kidnap > 0.0:  # the kidnap term of T: each particle to a uniform pose with that probability
+            jump = jax.random.uniform(k_jump, (n,)) < self.cfg.p_kidnap
+            new = self.sample_particles(k_new, self.uniform_prior(model), n)
+            p = p.replace(pos=jnp.where(jump[:, None], new.pos, p.pos), theta=jnp.where(jump, new.theta, p.theta))
+        return p
 
     def particle_log_likelihood(self, model: PoseModel, pos: jax.Array, theta: jax.Array, z: jax.Array) -> jax.Array:
         """log Z(o | pose) [P] of particles at continuous poses: exact rays from each pose, or the

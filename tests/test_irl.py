@@ -109,3 +109,45 @@ def test_config_errors_name_the_field():
         irl.IRLConfig(irl_gamma=1.0).validate()
     with pytest.raises(ValueError, match="--starts='x': allowed values are 'start', 'all'"):
         irl.IRLConfig(starts="x").validate()
+
+
+def test_gradient_with_a_move_feature_matches_finite_differences():
+    """r_w(s, a) = w_s.phi(s) + w_l * len(a): the move weight's gradient (expert minus soft-policy
+    discounted move counts, none at the goal) against central differences of L(w), and the soft
+    values against the NumPy reference with the move reward folded in."""
+    free, goal, phi = _grid()
+    allowed = irl.allowed_moves(jnp.asarray(free))
+    rho0 = jnp.asarray(free / free.sum(), jnp.float32)
+    psi = irl.MOVE_FEATURES
+    pi_e = irl.one_hot_policy(jnp.full(free.shape, 1), allowed)  # any expert: "always north-east" where allowed
+    occ = irl.occupancy(rho0, pi_e, jnp.asarray(goal), GAMMA, HORIZON)
+    mu_e = irl.feature_counts(occ, jnp.asarray(phi), psi, pi_e, jnp.asarray(goal))
+    assert mu_e.shape == (4,)
+    args = (jnp.asarray(phi), allowed, jnp.asarray(goal), rho0, mu_e)
+    w = jnp.array([-0.3, 0.4, 1.0, -0.5], jnp.float32)
+    g = np.asarray(irl.gradient(w, *args, GAMMA, ITERS, HORIZON, psi))
+    f = jax.jit(lambda w: irl.objective(w, *args, GAMMA, ITERS, psi))
+    eps = 1e-2
+    fd = np.array([(float(f(w.at[i].add(eps))) - float(f(w.at[i].add(-eps)))) / (2 * eps) for i in range(4)])
+    np.testing.assert_allclose(g, fd, rtol=2e-2, atol=2e-3)
+    # hard VI with the move reward: Q(s, a) = r(s) - 0.5 len(a) + gamma V(s'), by the NumPy loops
+    r = np.asarray(phi) @ np.array([-0.3, 0.4, 1.0], np.float32)
+    v, q = irl.soft_values(jnp.asarray(r), allowed, jnp.asarray(goal), GAMMA, 300, hard=True,
+                           r_move=-0.5 * jnp.asarray(dp.MOVE_CELLS, jnp.float32))
+    h, wd = free.shape
+    v_ref = r.astype(np.float64).copy()
+    for _ in range(300):
+        nv = v_ref.copy()
+        for i in range(h):
+            for j in range(wd):
+                if not free[i, j] or (i, j) == tuple(goal):
+                    continue
+                best = -np.inf
+                for k, (dy, dx) in enumerate(dp.MOVES):
+                    a, b = i + dy, j + dx
+                    ok = 0 <= a < h and 0 <= b < wd and free[a, b] and (not (dy and dx) or (free[i + dy, j] and free[i, j + dx]))
+                    if ok:
+                        best = max(best, r[i, j] - 0.5 * dp.MOVE_CELLS[k] + GAMMA * v_ref[a, b])
+                nv[i, j] = best if np.isfinite(best) else r[i, j]
+        v_ref = nv
+    np.testing.assert_allclose(np.asarray(v)[free], v_ref[free], atol=1e-4)

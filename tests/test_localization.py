@@ -413,3 +413,45 @@ def test_qmdp_on_a_point_belief_drives_to_the_goal():
         (f, pos, theta, jnp.bool_(False)))
     assert bool(done), pos
     assert float(jnp.min(clear)) > params.d_col
+
+
+def test_kidnap_term_of_t_and_recovery_after_a_kidnapping():
+    """``p_kidnap``: the prediction is exactly (1 - p) T f + p U (U uniform over S; rows of T still
+    sum to 1), the particle filter redraws about that share uniformly, and after the robot is carried
+    off (unknown to the filter) the belief with the kidnap term finds its new pose, the plain one not."""
+    params = EnvParams(max_range=6.0)
+    cfg = dict(n_headings=36, sigma_min=0.05, p_outlier=0.01)
+    plain, kid = Localizer(params, LocalizationConfig(**cfg)), Localizer(params, LocalizationConfig(**cfg, p_kidnap=0.02))
+    m = map_from_grid(ASYM, (0.5, 0.5), (9.5, 7.5), max_boxes=8)
+    model = jax.jit(plain.model)(m)
+    f = plain.point_prior(model, jnp.array([6.5, 1.5]), jnp.float32(0.0))
+    for a in (0, 3, 7):
+        want = 0.98 * plain.predict(model, f, jnp.int32(a)) + 0.02 * plain.uniform_prior(model)
+        got = kid.predict(model, f, jnp.int32(a))
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-7)
+        assert abs(float(jnp.sum(got)) - 1.0) < 5e-5  # float32 sums of 2,880 states
+    parts = plain.sample_particles(jax.random.PRNGKey(1), f, 4000)
+    moved = jax.jit(kid.move_particles)(jax.random.PRNGKey(2), model, parts, jnp.int32(0))
+    stay = jax.jit(plain.move_particles)(jax.random.PRNGKey(2), model, parts, jnp.int32(0))
+    jumped = float(jnp.mean(jnp.any(jnp.abs(moved.pos - stay.pos) > 1e-6, axis=-1)))
+    assert 0.01 < jumped < 0.03, jumped  # 2% of 4,000 (a redraw can land on its own place: never in practice)
+
+    sense = lambda p, t: _sense(jax.random.PRNGKey(0), p, t, m, params)
+    pos, theta = jnp.array([6.5, 1.5]), jnp.float32(0.0)
+    beliefs = {}
+    for name, loc in (("plain", plain), ("kidnap", kid)):
+        update = jax.jit(loc.update)
+        f = loc.correct(model, loc.uniform_prior(model), sense(pos, theta))
+        p, t = pos, theta
+        for a in (0, 0, 7):
+            p, t = _motion(jax.random.PRNGKey(0), p, t, jnp.int32(a), params)
+            f = update(model, f, jnp.int32(a), sense(p, t))
+        p, t = jnp.array([1.5, 6.5]), jnp.float32(0.0)  # carried off to the other side of the walls
+        probs = []
+        for a in (0, 0, 7, 7, 0, 7):
+            p, t = _motion(jax.random.PRNGKey(0), p, t, jnp.int32(a), params)
+            f = update(model, f, jnp.int32(a), sense(p, t))
+            k, r, c = loc.state_of(p, t)
+            probs.append(float(f[k, r, c]))
+        beliefs[name] = probs
+    assert beliefs["kidnap"][-1] > 0.9 and beliefs["plain"][-1] < 0.5, beliefs

@@ -5,7 +5,7 @@ The MDP is ``planners/dp.py``'s: the free cells of the planning grid (obstacles 
 radius), the 8 king moves ``dp.MOVES`` (a move is allowed when its target, and for a diagonal
 both side cells, are free), deterministic transitions, the goal cell absorbing.
 
-**Reward** r_w(s) = wᵀφ(s) over the documented state features ``FEATURES`` (φ [H, W, F]):
+**Reward** r_w(s, a) = wᵀφ(s) + w_ℓ ψ(a) over the documented state features ``FEATURES`` (φ [H, W, F]):
 
 - ``step``: 1 on every cell (its weight is a per-step cost);
 - ``near_wall``: an obstacle within d_cozy of the cell (the DS band of eq. 5.14, on the raw grid);
@@ -13,6 +13,12 @@ both side cells, are free), deterministic transitions, the goal cell absorbing.
 - ``progress``: 1 − L8(s)/max L8, L8(s) the 8-connected path length to the goal (1 at the goal,
   0 far away or where the goal is unreachable): progress toward the goal;
 - ``goal``: the cell centre within d_win of the goal (WS).
+
+and one **move feature** ψ(a) (``MOVE_FEATURES``, weight last in w): ``move_length``, the move's length
+in cells (1 straight, √2 diagonal), so r_w(s, a) = wᵀφ(s) + w_ℓ ψ(a). State features alone cannot
+express the expert's criterion: a per-step cost ranks paths by their number of moves, the expert by
+their length (with the state features alone the learned policy took the expert's move on 54-56%
+of the visited cells on ``small`` maps, however long it trained).
 
 **Soft value iteration** (discounted, γ = ``irl_gamma``, ``soft_iters`` Jacobi sweeps on the device):
 Q(s, a) = r(s) + γ V(s'_a) for allowed a, V(s) = log Σ_a exp Q(s, a), V(goal) = r(goal) (the
@@ -33,7 +39,8 @@ pass; mass reaching the goal is counted once and leaves). Adam ascends it (``lr`
 Its counts μ_E come from the same forward pass with the one-hot policy.
 
 ``agreement(w)``: the fraction of the cells the expert visits (from ρ₀) where the optimal policy
-of the learned reward (hard VI on r_w, same sweeps with max) takes the expert's move.
+of the learned reward (hard VI on r_w, same sweeps with max) takes a move optimal for the expert
+(``ties="exact"``: where the expert's own tie-broken move is among the learned reward's best).
 ``policy(w)`` drives the env's robot on it: every step it solves the hard VI of its map (so it
 is slow on large maps: ``soft_iters`` sweeps per robot per step) and takes the env action whose
 predicted pose keeps clear of obstacles and lands on the cell of highest value.
@@ -55,6 +62,8 @@ from jaxnav.learners.common import LearnerConfig, ParallelEnvs, train_fn
 from jaxnav.planners import dp
 
 FEATURES = ("step", "near_wall", "in_range", "progress", "goal")
+MOVE_FEATURE_NAMES = ("move_length",)
+MOVE_FEATURES = jnp.asarray(dp.MOVE_CELLS, jnp.float32)[:, None]  # ψ [8, 1]: a move's length in cells (1 or √2)
 NEG = -1e9  # log of a zero probability (finite: keeps gradients and sums NaN-free)
 
 
@@ -72,6 +81,8 @@ class IRLConfig(LearnerConfig):
     """steps of the forward pass (discounted feature counts)"""
     starts: Literal["start", "all"] = "all"
     """expert paths from the map's start cell, or from every free cell"""
+    move_feature: bool = True
+    """the move feature ``move_length`` beside the state features (False: state features alone, the ablation)"""
 
     def validate(self) -> "IRLConfig":
         self.validate_common()
@@ -107,14 +118,17 @@ def allowed_moves(free: jax.Array) -> jax.Array:
     return jnp.stack(out)
 
 
-def soft_values(r: jax.Array, allowed: jax.Array, goal: jax.Array, gamma: float, iters: int, hard: bool = False):
+def soft_values(r: jax.Array, allowed: jax.Array, goal: jax.Array, gamma: float, iters: int, hard: bool = False,
+                r_move: jax.Array | None = None):
     """(V [H, W], Q [8, H, W]) of soft (``hard``: ordinary, max) value iteration on reward r [H, W]
-    (module docstring); Q is NEG where a move is not allowed; a cell without moves keeps V = r."""
+    (module docstring) plus ``r_move`` [8] for taking move k (None: 0); Q is NEG where a move is not
+    allowed; a cell without moves keeps V = r."""
     is_goal = jnp.zeros(r.shape, bool).at[goal[0], goal[1]].set(True)
     has = jnp.any(allowed, axis=0)
+    r_move = jnp.zeros(len(dp.MOVES), r.dtype) if r_move is None else r_move
 
     def q_of(v):
-        return jnp.stack([jnp.where(allowed[k], r + gamma * _shift(v, dy, dx, 0.0), NEG)
+        return jnp.stack([jnp.where(allowed[k], r + r_move[k] + gamma * _shift(v, dy, dx, 0.0), NEG)
                           for k, (dy, dx) in enumerate(dp.MOVES)])
 
     def sweep(_, v):
@@ -147,28 +161,44 @@ def occupancy(rho0: jax.Array, pi: jax.Array, goal: jax.Array, gamma: float, hor
     return acc
 
 
-def feature_counts(occ: jax.Array, phi: jax.Array) -> jax.Array:
-    """μ = Σ_s occ(s) φ(s) [F]."""
-    return jnp.einsum("hw,hwf->f", occ, phi)
+def feature_counts(occ: jax.Array, phi: jax.Array, psi: jax.Array | None = None, pi: jax.Array | None = None,
+                   goal: jax.Array | None = None) -> jax.Array:
+    """μ = Σ_s occ(s) φ(s) [F]; with move features ``psi`` [8, M] (and the policy π [8, H, W] and goal
+    cell that took the moves) also Σ_{s ≠ goal} occ(s) Σ_a π(a | s) ψ(a) [M] after them: the
+    discounted counts of the moves taken (none at the goal, where the episode ends)."""
+    mu = jnp.einsum("hw,hwf->f", occ, phi)
+    if psi is None:
+        return mu
+    moving = occ.at[goal[0], goal[1]].set(0.0)
+    return jnp.concatenate([mu, jnp.einsum("hw,khw,km->m", moving, pi, psi)])
 
 
-def objective(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int):
+def rewards(w, phi, psi=None):
+    """(r [H, W], r_move [8] or None) of weights w: the state part φ(s)ᵀw[:F], the move part ψ(a)ᵀw[F:]."""
+    f = phi.shape[-1]
+    return phi @ w[:f], (None if psi is None else psi @ w[f:])
+
+
+def objective(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int, psi=None):
     """L(w) = μ_Eᵀw − Σ_s ρ₀(s) V_w(s): the γ-weighted log-likelihood of the expert's paths."""
-    v, _ = soft_values(phi @ w, allowed, goal, gamma, iters)
+    r, r_move = rewards(w, phi, psi)
+    v, _ = soft_values(r, allowed, goal, gamma, iters, r_move=r_move)
     return mu_e @ w - jnp.sum(rho0 * v)
 
 
-def gradient_and_objective(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int, horizon: int):
+def gradient_and_objective(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int, horizon: int, psi=None):
     """(∇L = μ_E − μ_π, L(w)) from one soft VI: μ_π the soft policy's discounted feature counts from ρ₀
-    (the learner's step, one map)."""
-    v, q = soft_values(phi @ w, allowed, goal, gamma, iters)
-    g = mu_e - feature_counts(occupancy(rho0, soft_policy(v, q), goal, gamma, horizon), phi)
+    (the learner's step, one map); ``psi`` [8, M]: move features (their weights last in w)."""
+    r, r_move = rewards(w, phi, psi)
+    v, q = soft_values(r, allowed, goal, gamma, iters, r_move=r_move)
+    pi = soft_policy(v, q)
+    g = mu_e - feature_counts(occupancy(rho0, pi, goal, gamma, horizon), phi, psi, pi, goal)
     return g, mu_e @ w - jnp.sum(rho0 * v)
 
 
-def gradient(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int, horizon: int):
+def gradient(w, phi, allowed, goal, rho0, mu_e, gamma: float, iters: int, horizon: int, psi=None):
     """∇L = μ_E − μ_π (``gradient_and_objective``)."""
-    return gradient_and_objective(w, phi, allowed, goal, rho0, mu_e, gamma, iters, horizon)[0]
+    return gradient_and_objective(w, phi, allowed, goal, rho0, mu_e, gamma, iters, horizon, psi)[0]
 
 
 def one_hot_policy(moves: jax.Array, allowed: jax.Array) -> jax.Array:
@@ -194,10 +224,14 @@ def map_features(m, params) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]
     return phi * free[..., None], free, goal, start
 
 
-def expert_policy(free, goal, res: float) -> jax.Array:
-    """The grid MDP's optimal moves [H, W] (``dp.greedy_policy`` of ``dp.value_iteration``)."""
+def expert_policy(free, goal, res: float) -> tuple[jax.Array, jax.Array]:
+    """The grid MDP's optimal moves: the expert's move [H, W] (``dp.greedy_policy`` of
+    ``dp.value_iteration``; ties: the lowest move index) and every optimal move, bool [8, H, W]
+    (Q within 1e-4 cells of the best: octile paths tie often, and the expert is indifferent)."""
     v, _, _ = dp.value_iteration(free, goal, dp.DPConfig(), res)
-    return dp.greedy_policy(v, free, goal, dp.DPConfig(), res)
+    q = dp.q_values(v, free, dp.DPConfig(), res)
+    best = q <= jnp.min(q, axis=0, keepdims=True) + 1e-4 * res
+    return dp.greedy_policy(v, free, goal, dp.DPConfig(), res), best & jnp.isfinite(q)
 
 
 @struct.dataclass
@@ -207,6 +241,7 @@ class MDPs:
     goal: jax.Array  # int32 [N, 2]
     rho0: jax.Array  # float32 [N, H, W]: start distribution of the expert's paths
     expert: jax.Array  # int32 [N, H, W]: the expert's move (-1: none)
+    expert_best: jax.Array  # bool [N, 8, H, W]: the moves optimal for the expert (its ties)
     occ_e: jax.Array  # float32 [N, H, W]: the expert's discounted visitation
     mu_e: jax.Array  # float32 [N, F]
 
@@ -230,6 +265,7 @@ class MaxEntIRL(ParallelEnvs):
     def __init__(self, config: IRLConfig, env, env_params):
         self._bind(config, env, env_params)
         self.tx = optax.adam(config.lr)
+        self.psi = MOVE_FEATURES if config.move_feature else None  # ψ [8, M] of the reward's move part
 
     def mdps(self, key) -> MDPs:
         """The demonstrated grid MDPs of ``n_envs`` maps drawn from ``key`` (with the expert's counts)."""
@@ -240,21 +276,23 @@ class MaxEntIRL(ParallelEnvs):
         def one(m):
             phi, free, goal, start = map_features(m, p)
             allowed = allowed_moves(free)
-            moves = expert_policy(free, goal, p.resolution)
+            moves, best = expert_policy(free, goal, p.resolution)
             if c.starts == "all":
                 rho0 = (free & (moves >= 0)).astype(jnp.float32)
                 rho0 = rho0 / jnp.maximum(jnp.sum(rho0), 1.0)
             else:
                 rho0 = jnp.zeros(free.shape, jnp.float32).at[start[0], start[1]].set(1.0)
-            occ = occupancy(rho0, one_hot_policy(moves, allowed), goal, c.irl_gamma, c.horizon)
-            return MDPs(phi=phi, allowed=allowed, goal=goal, rho0=rho0, expert=moves, occ_e=occ,
-                        mu_e=feature_counts(occ, phi))
+            pi_e = one_hot_policy(moves, allowed)
+            occ = occupancy(rho0, pi_e, goal, c.irl_gamma, c.horizon)
+            return MDPs(phi=phi, allowed=allowed, goal=goal, rho0=rho0, expert=moves, expert_best=best, occ_e=occ,
+                        mu_e=feature_counts(occ, phi, self.psi, pi_e, goal))
 
         return jax.vmap(one)(maps)
 
     def init(self, key):
         k_w, k_maps, k_run = jax.random.split(key, 3)
-        w = 0.01 * jax.random.normal(k_w, (len(FEATURES),), jnp.float32)
+        n_w = len(FEATURES) + (len(MOVE_FEATURE_NAMES) if self.psi is not None else 0)
+        w = 0.01 * jax.random.normal(k_w, (n_w,), jnp.float32)
         return RunnerState(params=w, opt_state=self.tx.init(w), mdps=self.mdps(k_maps), key=k_run, t=jnp.int32(0),
                            episodes=jnp.int32(0))
 
@@ -265,7 +303,7 @@ class MaxEntIRL(ParallelEnvs):
     def _grad_one(self, w, mdp: MDPs):
         c = self.config
         return gradient_and_objective(w, mdp.phi, mdp.allowed, mdp.goal, mdp.rho0, mdp.mu_e, c.irl_gamma,
-                                      c.soft_iters, c.horizon)
+                                      c.soft_iters, c.horizon, self.psi)
 
     def step(self, rs: RunnerState, _=None):
         """One Adam ascent step on the mean log-likelihood over the maps."""
@@ -278,15 +316,23 @@ class MaxEntIRL(ParallelEnvs):
                    "safe_fraction": jnp.float32(0.0)}
         return rs.replace(params=w, opt_state=opt_state, key=rs.key, t=rs.t + 1), metrics
 
-    def agreement(self, w, mdps: MDPs) -> jax.Array:
-        """Fraction of expert-visited cells where the optimal policy of r_w takes the expert's move
-        (ties: the expert's move counts when it is among the best, within 1e-5)."""
+    def agreement(self, w, mdps: MDPs, ties: str = "expert") -> jax.Array:
+        """Fraction of expert-visited cells where the optimal policy of r_w agrees with the expert.
+
+        ``ties="expert"``: the learned policy's move (the best Q of r_w; its own ties: the lowest
+        index) is one of the expert's optimal moves (the expert is indifferent among them);
+        ``"exact"``: the expert's own move is among the learned reward's best (within 1e-5)."""
         c = self.config
 
         def one(m: MDPs):
-            v, q = soft_values(m.phi @ w, m.allowed, m.goal, c.irl_gamma, c.soft_iters, hard=True)
-            qe = jnp.take_along_axis(q, jnp.maximum(m.expert, 0)[None], axis=0)[0]
-            ok = qe >= jnp.max(q, axis=0) - 1e-5
+            r, r_move = rewards(w, m.phi, self.psi)
+            v, q = soft_values(r, m.allowed, m.goal, c.irl_gamma, c.soft_iters, hard=True, r_move=r_move)
+            if ties == "exact":
+                qe = jnp.take_along_axis(q, jnp.maximum(m.expert, 0)[None], axis=0)[0]
+                ok = qe >= jnp.max(q, axis=0) - 1e-5
+            else:
+                mine = jnp.argmax(q, axis=0)
+                ok = jnp.take_along_axis(m.expert_best, mine[None], axis=0)[0]
             visited = (m.occ_e > 0) & (m.expert >= 0)
             return jnp.sum(ok & visited), jnp.sum(visited)
 
@@ -301,7 +347,8 @@ class MaxEntIRL(ParallelEnvs):
         def one(st):
             es = getattr(st, "env", st)
             phi, free, goal, _ = map_features(es.map, p)
-            v, _ = soft_values(phi @ w, allowed_moves(free), goal, c.irl_gamma, c.soft_iters, hard=True)
+            r, r_move = rewards(w, phi, self.psi)
+            v, _ = soft_values(r, allowed_moves(free), goal, c.irl_gamma, c.soft_iters, hard=True, r_move=r_move)
             v = jnp.where(free, v, NEG)
             theta = world.wrap_angle(es.theta + world.TURNS)
             pos = es.pos[None, :] + (world.STEP_SIGN * p.step_length)[:, None] * geometry.unit(theta)
