@@ -24,7 +24,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import tyro
 
@@ -67,6 +67,16 @@ class Args:
     """env steps per animation frame (0: about 100 frames over the longest of the K episodes)"""
     animate_fps: float = 10.0
     """animation frames per second"""
+    localize: Literal["none", "uniform", "known"] = "none"
+    """the pose the policy sees (issue 17; thesis §4.2.2): 'none' the true one; 'uniform' an unknown
+    start: Monte Carlo localization from a uniform prior over the known map, V/I and the safe-state
+    rule from its estimate; 'known' the same filter started at the true pose (reactive learners)"""
+    particles: int = 256
+    """with --localize: particles per robot"""
+    kidnap_at: Optional[int] = None
+    """with --localize: carry every robot to a random free pose at this step of its episode, unknown to its filter"""
+    p_kidnap: float = 0.0
+    """with --localize: the filter's kidnap term (LocalizationConfig.p_kidnap; 0.01 lets it find a kidnapped robot)"""
 
 
 MAX_ANIMATE = 8  # episodes side by side in one animation
@@ -106,6 +116,21 @@ def learner_on(algo_name: str, config: dict, env_name: str, trained):
         raise ValueError(f"--env={env_name!r}: its observation has {b} values (num_rays={algo.env_params.num_rays}); "
                          f"the policy trained on {trained.config.env!r} takes {a}: allowed are envs with its ray layout")
     return algo
+
+
+def localized(lrn, args):
+    """The learner on its env wrapped in ``localization.LocalizedEnv`` (``--localize``): the pose it
+    acts on comes from a particle filter; refused for observations other than eq. 5.13's 20 values."""
+    from jaxnav.localization import LocalizationConfig, LocalizedEnv
+
+    obs, backend = getattr(lrn.config, "obs", "reactive"), getattr(lrn.config, "backend", "raycast")
+    if obs != "reactive" or backend != "raycast":
+        raise ValueError(f"--localize={args.localize!r}: allowed for runs with the reactive observation on the raycast "
+                         f"backend (this run: obs={obs!r}, backend={backend!r})")
+    cfg = LocalizationConfig(n_headings=36, sensor_model="rays", p_kidnap=args.p_kidnap)
+    env = LocalizedEnv(lrn.env, lrn.env_params, cfg, particles=args.particles, prior=args.localize,
+                       kidnap_at=args.kidnap_at)
+    return type(lrn)(lrn.config, env, lrn.env_params)
 
 
 def pct(stat) -> str:
@@ -214,6 +239,8 @@ def _main(argv=None) -> int:
     try:
         names = env_names(args.env, algo.config.env)
         learners = {e: learner_on(algo_name, config, e, algo) for e in names}
+        if args.localize != "none":
+            learners = {e: localized(lrn, args) for e, lrn in learners.items()}
     except (ValueError, TypeError, OSError) as e:
         return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
@@ -222,6 +249,9 @@ def _main(argv=None) -> int:
     report = {"algo": algo_name, "checkpoint": str(ckpt_dir), "step": step, "env_steps": meta.get("env_steps"),
               "env": algo.config.env, "heldout_seed": args.seed, "n_maps": args.n_maps, "device": str(jax.devices()[0]),
               "envs": {}}
+    if args.localize != "none":
+        report["localize"] = {"prior": args.localize, "particles": args.particles, "kidnap_at": args.kidnap_at,
+                              "p_kidnap": args.p_kidnap}
     figures = []
     for k, e in enumerate(names):
         lrn = learners[e]

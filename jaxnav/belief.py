@@ -87,7 +87,7 @@ from flax import struct
 from jaxnav import grid, sensors
 from jaxnav.checks import checker
 from jaxnav.env import NavEnv
-from jaxnav.types import FREE, EnvParams, EnvState, Map
+from jaxnav.types import FREE, EnvParams, EnvState, EnvStateView, Map
 
 _NEVER = -(2**30)  # tile stamp of "never"
 
@@ -317,24 +317,13 @@ class PlanState:
 
 
 @struct.dataclass
-class BeliefState:
-    """``BeliefEnv`` state: the env state, the belief and (optionally) the route belief."""
+class BeliefState(EnvStateView):
+    """``BeliefEnv`` state: the env state, the belief and (optionally) the route belief (the env
+    state's fields read through: ``types.EnvStateView``)."""
 
     env: EnvState
     belief: Belief
     plan: Any  # PlanState or None
-
-    # The env state's fields, so evaluation.rollout and the policies read a BeliefState as an EnvState.
-    pos = property(lambda s: s.env.pos)
-    theta = property(lambda s: s.env.theta)
-    map = property(lambda s: s.env.map)
-    leg = property(lambda s: s.env.leg)
-    time = property(lambda s: s.env.time)
-    prop = property(lambda s: s.env.prop)
-    clearance = property(lambda s: s.env.clearance)
-    discs = property(lambda s: s.env.discs)
-    target = property(lambda s: s.env.target)
-    start_theta = property(lambda s: s.env.start_theta)
 
 
 def init_belief(lay: Layout, cfg: BeliefConfig) -> Belief:

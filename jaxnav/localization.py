@@ -69,6 +69,7 @@ levels) and reads ``EnvParams`` on the host, so it must be built from concrete p
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 import functools
 import math
 
@@ -80,7 +81,7 @@ from jax.scipy.special import ndtr
 
 from jaxnav import geometry, sensors, world
 from jaxnav.checks import checker, fail_unless
-from jaxnav.types import ACTION_STEP_SIGN, ACTION_TURNS_DEG, FREE, NUM_ACTIONS, Discs, EnvParams, Map
+from jaxnav.types import ACTION_STEP_SIGN, ACTION_TURNS_DEG, FREE, NUM_ACTIONS, Discs, EnvParams, EnvStateView, Map
 
 SENSOR_MODELS = ("rays", "field")
 _LOG_FLOOR = 1e-30  # floor of a probability before its log (an impossible reading is very unlikely, not -inf)
@@ -672,12 +673,13 @@ class Localizer:
         particle whose new cell is occupied or outside keeps its position (the blocked-move rule of T);
         with ``p_kidnap`` each is redrawn uniformly over S with that probability."""
         n = p.theta.shape[0]
-        k_move, k_jump, k_new = jax.random.split(key, 3)
+        kidnap = self.cfg.p_kidnap > 0.0
+        k_move, k_jump, k_new = jax.random.split(key, 3) if kidnap else (key, None, None)  # p_kidnap 0: the plain draws
         pos, theta, _, _ = jax.vmap(world.motion, in_axes=(0, 0, 0, None, None))(jax.random.split(k_move, n), p.pos,
                                                                                 p.theta, action, self.params)
         ok = self._cell_free(model, pos)
         p = p.replace(pos=jnp.where(ok[:, None], pos, p.pos), theta=theta)
-        if self.cfg.p_kidnap > 0.0:  # the kidnap term of T: each particle to a uniform pose with that probability
+        if kidnap:  # the kidnap term of T: each particle to a uniform pose with that probability
             jump = jax.random.uniform(k_jump, (n,)) < self.cfg.p_kidnap
             new = self.sample_particles(k_new, self.uniform_prior(model), n)
             p = p.replace(pos=jnp.where(jump[:, None], new.pos, p.pos), theta=jnp.where(jump, new.theta, p.theta))
@@ -757,3 +759,153 @@ def expected_value(f: jax.Array, r: jax.Array) -> jax.Array:
     """Eq. 4.23 / 4.25: r(f, a) = Σ_s f(s) R(s, a) for a table ``r`` [..., n_headings, H, W] (any
     leading action axes) and a belief ``f`` [n_headings, H, W]."""
     return jnp.sum(r * f, axis=(-3, -2, -1))
+
+
+# ---------------------------------------------------------------------------------------------
+# Acting on the belief: any reactive learner with its pose replaced by the filter's estimate
+# ---------------------------------------------------------------------------------------------
+@struct.dataclass
+class PoseBeliefState(EnvStateView):
+    """The env state plus the robot's particle belief of its own pose and that belief's estimate
+    (the env state's fields read through: ``types.EnvStateView``)."""
+
+    env: Any
+    parts: Particles
+    est_pos: jax.Array  # float32 [2]: the estimate the observation's V/I and the safe-state rule use
+    est_theta: jax.Array  # float32 []
+    kid_pos: jax.Array  # float32 [2]: where a kidnapping carries the robot (drawn at the episode's start)
+    kid_theta: jax.Array  # float32 []
+
+
+class LocalizedEnv:
+    """A ``NavEnv`` whose policy knows its pose only through Monte Carlo localization (issue 17 (c);
+    thesis §4.2.2, §4.4.2): the map is known, the pose is not.
+
+    Every step the particle filter (``Localizer.pf_step``: the env's motion model, exact rays, the
+    executed action and this step's readings) updates the robot's belief; the observation keeps the
+    true readings D_t and wall flags (what the sensors give) and takes V_t and I_t from the
+    estimate (the goal's sector from the estimated pose and heading, the goal's line of sight on
+    the known map from the estimated position); the safe-state rule aims from the estimate too (SS
+    itself, nothing within R, is a reading). Rewards, termination and statistics are the true
+    ones'. ``prior``: "uniform" (an unknown start: particles uniform over the free cells and
+    headings) or "known" (all at the true start pose). ``kidnap_at``: at that step of an episode
+    the robot is carried to a random free pose (clearance >= 0.5 m, heading uniform), which the
+    filter is not told (``LocalizationConfig.p_kidnap`` lets it recover). The estimate: the
+    weighted mean of the particles within 1 m of the densest one (a mean of all would sit between
+    the modes of a spread belief). Only the exact-ray sensor model (the likelihood field would have
+    to ride in the state) and the 20-value reactive observation (eq. 5.13) are supported.
+    """
+
+    def __init__(self, env, params: EnvParams, cfg: LocalizationConfig | None = None, particles: int = 256,
+                 prior: str = "uniform", kidnap_at: int | None = None):
+        cfg = (cfg or LocalizationConfig(n_headings=36, sensor_model="rays")).validate()
+        fail_unless(cfg.sensor_model == "rays", f"LocalizedEnv: sensor_model={cfg.sensor_model!r}: allowed values are 'rays'")
+        fail_unless(prior in ("uniform", "known"), f"prior={prior!r}: allowed values are 'uniform', 'known'")
+        fail_unless(isinstance(particles, int) and particles >= 2, f"particles={particles!r}: allowed values are integers >= 2")
+        fail_unless(kidnap_at is None or (isinstance(kidnap_at, int) and 0 <= kidnap_at < params.max_steps),
+                    f"kidnap_at={kidnap_at!r}: allowed values are None or 0 .. max_steps - 1 = {params.max_steps - 1}")
+        from jaxnav.env import obs_size
+
+        fail_unless(obs_size(params) == 20 and params.num_rays == 9,
+                    "LocalizedEnv: the env's observation must be eq. 5.13's 20 values (9 rays, reactive)")
+        self.env, self.loc, self.n_particles, self.prior, self.kidnap_at = env, Localizer(params, cfg), particles, prior, kidnap_at
+
+    def __getattr__(self, name):  # spaces, num_actions, layouts, ... are the wrapped env's
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    @property
+    def default_params(self) -> EnvParams:
+        return self.env.default_params
+
+    def _model(self, m: Map) -> PoseModel:
+        """The particle filter's view of map ``m`` (no histogram tables, no likelihood field)."""
+        e = jnp.zeros((0,), jnp.float32)
+        return PoseModel(map=m, free=self.loc.free_cells(m), free_to=e, expected=e, field=e, field_ll=e)
+
+    def _uniform(self, key: jax.Array, m: Map, n: int) -> tuple[jax.Array, jax.Array]:
+        """``n`` poses uniform over the free cells (position uniform in the cell) and headings."""
+        free = self.loc.free_cells(m)
+        h, w = free.shape
+        k_c, k_x, k_t = jax.random.split(key, 3)
+        idx = jax.random.categorical(k_c, jnp.where(free.reshape(-1), 0.0, -jnp.inf), shape=(n,))
+        r, c = idx // w, idx % w
+        u = jax.random.uniform(k_x, (n, 2))
+        pos = jnp.stack([(c + u[:, 0]) * self.loc.cell, (r + u[:, 1]) * self.loc.cell], -1).astype(jnp.float32)
+        return pos, jax.random.uniform(k_t, (n,), minval=-jnp.pi, maxval=jnp.pi)
+
+    def _estimate(self, p: Particles) -> tuple[jax.Array, jax.Array]:
+        near = jnp.linalg.norm(p.pos[:, None, :] - p.pos[None, :, :], axis=-1) < 1.0  # [P, P]
+        best = jnp.argmax(near.astype(jnp.float32) @ p.weight)
+        w = p.weight * near[best]
+        w = w / jnp.maximum(jnp.sum(w), 1e-12)
+        pos = jnp.sum(w[:, None] * p.pos, axis=0)
+        return pos, jnp.arctan2(jnp.sum(w * jnp.sin(p.theta)), jnp.sum(w * jnp.cos(p.theta)))
+
+    def _guess(self, obs: jax.Array, es, est_pos, est_theta, params: EnvParams) -> jax.Array:
+        """``obs`` with V_t and I_t from the estimate (eq. 5.13's entries 9 and 10)."""
+        from jaxnav.env import target_sector
+
+        v = target_sector(est_pos, est_theta, es.target)
+        delta = es.target - est_pos
+        dist = jnp.linalg.norm(delta)
+        t, _ = sensors.cast(est_pos, (delta / jnp.maximum(dist, 1e-9))[None, :], es.map, _no_discs(), params, 0,
+                            reach=params.max_range + params.robot_radius)
+        seen = (dist - params.robot_radius <= params.max_range) & (t[0] >= dist)
+        return obs.at[9].set(v.astype(jnp.float32) / 8.0).at[10].set(seen.astype(jnp.float32))
+
+    def _start(self, key: jax.Array, obs: jax.Array, es, params: EnvParams) -> PoseBeliefState:
+        k_p, k_c, k_kid = jax.random.split(key, 3)
+        n = self.n_particles
+        if self.prior == "known":
+            pos = jnp.broadcast_to(es.pos, (n, 2)).astype(jnp.float32)
+            theta = jnp.broadcast_to(es.theta, (n,)).astype(jnp.float32)
+        else:
+            pos, theta = self._uniform(k_p, es.map, n)
+        parts = Particles(pos=pos, theta=theta, weight=jnp.full((n,), 1.0 / n, jnp.float32))
+        parts = self.loc.pf_correct(k_c, self._model(es.map), parts, obs[:9] * params.max_range)
+        kp, kt = self._uniform(k_kid, es.map, 16)
+        clear = jax.vmap(lambda q: world.clearance(q, es.map, _no_discs(), params))(kp)
+        j = jnp.argmax(clear >= 0.5)
+        est_pos, est_theta = self._estimate(parts)
+        return PoseBeliefState(env=es, parts=parts, est_pos=est_pos, est_theta=est_theta, kid_pos=kp[j], kid_theta=kt[j])
+
+    def reset(self, key: jax.Array, params: EnvParams | None = None):
+        params = self.default_params if params is None else params
+        k_env, k_loc = jax.random.split(key)
+        obs, es = self.env.reset(k_env, params)
+        st = self._start(k_loc, obs, es, params)
+        return self._guess(obs, es, st.est_pos, st.est_theta, params), st
+
+    def step(self, key: jax.Array, state: PoseBeliefState, action: jax.Array, params: EnvParams | None = None):
+        """The env's step (the robot carried off first at ``kidnap_at``), then the filter's update
+        from the executed action and the readings before any auto-reset; a new episode starts a
+        new belief from the prior."""
+        params = self.default_params if params is None else params
+        k_env, k_pf, k_new = jax.random.split(key, 3)
+        es = state.env
+        if self.kidnap_at is not None:
+            kid = es.time == self.kidnap_at
+            es = es.replace(pos=jnp.where(kid, state.kid_pos, es.pos), theta=jnp.where(kid, state.kid_theta, es.theta))
+        obs, es2, reward, term, trunc, info = self.env.step(k_env, es, action, params)
+        z = info["final_observation"][:9] * params.max_range
+        parts = self.loc.pf_step(k_pf, self._model(es.map), state.parts, action, z)
+        est_pos, est_theta = self._estimate(parts)
+        final = self._guess(info["final_observation"], es2, est_pos, est_theta, params)
+        cont = PoseBeliefState(env=es2, parts=parts, est_pos=est_pos, est_theta=est_theta, kid_pos=state.kid_pos,
+                               kid_theta=state.kid_theta)
+        done = term | trunc
+        new = jax.tree.map(lambda a, b: jnp.where(done, a, b), self._start(k_new, obs, es2, params), cont)
+        info = dict(info, final_observation=final, est_error=jnp.linalg.norm(est_pos - info["final_pos"]))
+        return self._guess(obs, es2, new.est_pos, new.est_theta, params), new, reward, term, trunc, info
+
+    # -- the safe-state rule, aimed from the estimate ------------------------------------------------
+    def safe_action(self, state: PoseBeliefState) -> jax.Array:
+        return world.goal_seeking_action(state.est_pos, state.est_theta, state.env.target, self.default_params.drive)
+
+    def is_safe(self, state: PoseBeliefState, params: EnvParams | None = None):
+        return self.env.is_safe(state.env, params)
+
+    def apply_safe_rule(self, state: PoseBeliefState, action, params=None, obs=None):
+        return jnp.where(self.is_safe(state, params), self.safe_action(state), action)

@@ -163,6 +163,22 @@ def pad_boxes(m: Map, multiple: int = BOX_MULTIPLE) -> Map:
         box_valid=jnp.concatenate([m.box_valid, jnp.zeros(lead + (pad,), bool)], axis=-1))
 
 
+class EnvStateView:
+    """The fields of a wrapped ``EnvState`` (``self.env``) read through, so that ``evaluation.rollout``
+    and the policies read a wrapper's state (``belief.BeliefState``, ``localization.PoseBeliefState``)
+    as an ``EnvState``."""
+
+    pos = property(lambda s: s.env.pos)
+    theta = property(lambda s: s.env.theta)
+    map = property(lambda s: s.env.map)
+    leg = property(lambda s: s.env.leg)
+    time = property(lambda s: s.env.time)
+    prop = property(lambda s: s.env.prop)
+    clearance = property(lambda s: s.env.clearance)
+    discs = property(lambda s: s.env.discs)
+    target = property(lambda s: s.env.target)
+    start_theta = property(lambda s: s.env.start_theta)
+
 def tree_select(pred: Any, on_true: Any, on_false: Any) -> Any:
     """``lax.select`` over two pytrees of equal structure (gymnax auto-reset idiom)."""
     return jax.tree.map(lambda a, b: jax.lax.select(jnp.broadcast_to(pred, a.shape), a, b), on_true, on_false)

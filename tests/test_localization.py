@@ -455,3 +455,43 @@ def test_kidnap_term_of_t_and_recovery_after_a_kidnapping():
             probs.append(float(f[k, r, c]))
         beliefs[name] = probs
     assert beliefs["kidnap"][-1] > 0.9 and beliefs["plain"][-1] < 0.5, beliefs
+
+
+def test_localized_env_tracks_the_pose_and_sees_a_kidnapping():
+    """``LocalizedEnv`` (issue 17 (c)): started at the true pose (noise-free 'small' world) its
+    estimate stays within 0.6 m while the robot drives, and at reset V/I equal the env's own (the
+    estimate is the true pose); a kidnapping at step 3 shows as a jump of the estimate's error;
+    bad settings name the field."""
+    import jaxnav
+    from jaxnav.localization import LocalizedEnv
+
+    env, params = jaxnav.make("small")
+    loc_cfg = LocalizationConfig(n_headings=36, sensor_model="rays")
+    lenv = LocalizedEnv(env, params, loc_cfg, particles=64, prior="known")
+    key = jax.random.PRNGKey(4)
+    obs, st = jax.jit(lenv.reset)(key)
+    obs_env, _ = env.reset(jax.random.split(key)[0], params)
+    np.testing.assert_allclose(np.asarray(obs), np.asarray(obs_env), atol=1e-6)
+    step = jax.jit(lenv.step)
+    toward_goal = jax.jit(lambda s: world.goal_seeking_action(s.pos, s.theta, s.target))  # from the true pose
+    errs = []
+    for t in range(8):
+        obs, st, _, term, trunc, info = step(jax.random.PRNGKey(10 + t), st, toward_goal(st))
+        errs.append(float(info["est_error"]))
+        if bool(term | trunc):
+            break
+    assert len(errs) >= 4 and max(errs) < 0.6, errs
+    kid = LocalizedEnv(env, params, loc_cfg, particles=64, prior="known", kidnap_at=3)
+    obs, st = jax.jit(kid.reset)(key)
+    step = jax.jit(kid.step)
+    errs = []
+    for t in range(5):
+        obs, st, _, term, trunc, info = step(jax.random.PRNGKey(10 + t), st, toward_goal(st))
+        errs.append(float(info["est_error"]))
+        assert t >= 3 or not bool(term | trunc)
+    assert max(errs[:3]) < 0.6 and errs[3] > 1.0, errs
+    for bad, msg in ((dict(prior="x"), "prior='x': allowed values are 'uniform', 'known'"),
+                     (dict(particles=1), "particles=1: allowed values are integers >= 2"),
+                     (dict(kidnap_at=10**6), "kidnap_at=1000000: allowed values are None or 0 .. max_steps - 1")):
+        with pytest.raises(ValueError, match=re.escape(msg)):
+            LocalizedEnv(env, params, loc_cfg, **bad)

@@ -84,6 +84,21 @@ def test_eval_py_env_errors(trained_run, tmp_path):
     assert p.returncode == 2 and str(bad) in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
+def test_eval_py_localize(trained_run, tmp_path):
+    """``--localize known --kidnap-at 3``: the same maps with the pose from a particle filter; the
+    report records the setting; a bad value names the flag."""
+    out = tmp_path / "ev"
+    p = run(["eval.py", str(trained_run), "--n-maps", "4", "--batch", "4", "--out", str(out), "--no-round-trip",
+             "--localize", "known", "--particles", "32", "--kidnap-at", "3", "--p-kidnap", "0.01", "--json"])
+    assert p.returncode == 0, p.stderr
+    report = json.loads((out / "eval.json").read_text())
+    assert report["localize"] == {"prior": "known", "particles": 32, "kidnap_at": 3, "p_kidnap": 0.01}
+    r = report["heldout"]
+    assert r["success"]["count"] + r["collision"]["count"] + r["timeout"]["count"] == 4
+    p = run(["eval.py", str(trained_run), "--localize", "uniform", "--particles", "1", "--out", str(tmp_path / "b")])
+    assert p.returncode == 2 and "particles=1: allowed values are integers >= 2" in p.stderr
+
+
 def test_eval_py_animate(trained_run, tmp_path, capsys, monkeypatch):
     """``eval.py --animate K`` (through its main(), in process): a GIF of K held-out episodes with
     ceil(longest episode / stride) + 1 frames that Pillow opens; bad values name the flag."""
