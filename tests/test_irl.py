@@ -151,3 +151,58 @@ def test_gradient_with_a_move_feature_matches_finite_differences():
                 nv[i, j] = best if np.isfinite(best) else r[i, j]
         v_ref = nv
     np.testing.assert_allclose(np.asarray(v)[free], v_ref[free], atol=1e-4)
+
+
+def test_irl_reward_env_pays_the_learned_reward(tmp_path):
+    """``IRLRewardEnv``: a step's reward is the env's sparse reward + scale x (w.phi(cell after the step)
+    + w_l x cells moved), phi from ``map_features`` of the state's map; bad ``irl_reward`` values name
+    the field."""
+    import json
+
+    import jaxnav
+    from jaxnav.run.build import irl_weights, make_learner
+
+    env, params = jaxnav.make("small", reward="sparse", progress_weight=0.0)
+    w = jnp.array([-1.0, 0.5, 0.25, 2.0, 3.0, -0.5], jnp.float32)
+    wenv = irl.IRLRewardEnv(env, params, w)
+    assert abs(wenv.scale - 0.01 / 1.5) < 1e-9
+    obs, st = jax.jit(wenv.reset)(jax.random.PRNGKey(0))
+    phi, *_ = irl.map_features(st.env.map, params)
+    np.testing.assert_array_equal(np.asarray(st.phi), np.asarray(phi))
+    _, es, r_env, *_ = env.step(jax.random.PRNGKey(1), st.env, jnp.int32(0), params)
+    _, st2, r, _, _, info = jax.jit(wenv.step)(jax.random.PRNGKey(1), st, jnp.int32(0))
+    p0, p1 = np.asarray(st.env.pos), np.asarray(info["final_pos"])
+    c = np.floor(p1[::-1] / params.resolution).astype(int)
+    want = float(np.asarray(phi)[c[0], c[1]] @ np.asarray(w[:5]) - 0.5 * np.linalg.norm(p1 - p0) / params.resolution)
+    assert abs(float(info["irl_reward"]) - want) < 1e-5
+    assert abs(float(r) - (float(r_env) + wenv.scale * want)) < 1e-6
+    with pytest.raises(ValueError, match="the IRL weights have shape"):
+        irl.IRLRewardEnv(env, params, w[:5])
+    with pytest.raises(ValueError, match="irl_reward='.*': no run folder there"):
+        irl_weights(tmp_path / "none")
+    (tmp_path / "config.json").write_text(json.dumps({"algo": "nnql", "config": {}}))
+    with pytest.raises(ValueError, match="a 'nnql' run; allowed values are folders of `train.py --algo maxent_irl` runs"):
+        make_learner("nnql", dict(env="small", irl_reward=str(tmp_path)))
+
+
+def test_nnql_trains_on_a_maxent_irl_run(tmp_path):
+    """The README's path end to end at toy size: train.py --algo maxent_irl, then NNQL with
+    --nnql.irl-reward on that run (the weights read from its checkpoint)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    run = lambda *a: subprocess.run([sys.executable, "train.py", *a, "--runs-dir", str(tmp_path), "--no-progress"],
+                                    cwd=root, capture_output=True, text=True, env=env, timeout=600)
+    p = run("--algo", "maxent_irl", "--maxent_irl.n-envs", "2", "--maxent_irl.num-updates", "3",
+            "--maxent_irl.soft-iters", "20", "--maxent_irl.horizon", "20", "--run-name", "irl")
+    assert p.returncode == 0, p.stderr
+    p = run("--preset", "reactive", "--nnql.env", "small", "--nnql.n-envs", "4", "--nnql.num-updates", "10",
+            "--nnql.irl-reward", str(tmp_path / "irl"), "--run-name", "on_irl")
+    assert p.returncode == 0, p.stderr
+    cfg = json.loads((tmp_path / "on_irl" / "config.json").read_text())["config"]
+    assert cfg["irl_reward"] == str(tmp_path / "irl")

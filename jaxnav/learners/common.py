@@ -65,6 +65,9 @@ class LearnerConfig:
     """Table 5.1 ('thesis') or +1 goal / -1 collision ('sparse')"""
     progress_weight: float = 0.0
     """reward per step length of progress toward the goal (with obs='guided': along the belief route), added to either reward"""
+    irl_reward: str = ""
+    """a ``train.py --algo maxent_irl`` run folder: train on its learned reward r_w(s, a) (scaled, plus the
+    sparse goal / collision terms; ``learners.irl.IRLRewardEnv``) instead of ``reward`` and ``progress_weight``"""
     obs: Literal["reactive", "guided"] = "reactive"
     """observation: 'reactive' (eq. 5.13: V/I toward the goal) or 'guided' (V/I toward the belief
     route's waypoint, plus the remaining route; jaxnav.guided)"""

@@ -57,6 +57,7 @@ import optax
 from flax import struct
 
 from jaxnav import geometry, grid, world
+from jaxnav.types import EnvStateView
 from jaxnav.checks import require_option as need
 from jaxnav.learners.common import LearnerConfig, ParallelEnvs, train_fn
 from jaxnav.planners import dp
@@ -365,3 +366,89 @@ class MaxEntIRL(ParallelEnvs):
 def make_train(config: IRLConfig, env, env_params):
     """PureJaxRL-style ``train(key) -> (RunnerState, metrics per update step)``."""
     return train_fn(MaxEntIRL(config, env, env_params))
+
+
+# -- training on the learned reward ------------------------------------------------------------
+@struct.dataclass
+class IRLRewardState(EnvStateView):
+    """The env state plus its map's IRL features φ [H, W, F] (computed when the map is drawn)."""
+
+    env: Any
+    phi: jax.Array
+
+
+class IRLRewardEnv:
+    """A ``NavEnv`` whose reward is MaxEnt IRL's learned one (issue 18, item 4: "then NNQL trained on
+    the learned reward"; ``LearnerConfig.irl_reward``).
+
+    Per step: ``scale`` × r_w(s', a) + the env's sparse terms (+1 on reaching the goal, -1 on a
+    collision: the grid MDP that r_w was learned on has no collisions, and its episode ends at the
+    goal). r_w(s', a) = wᵀφ(cell of the pose after the step) + w_ℓ × the distance moved in cells (the
+    move feature, when the IRL run had it). ``scale`` makes a straight one-cell move's constant part
+    (w_step + w_ℓ) cost 0.01: the grid MDP has no collisions, and with a larger step cost ending an
+    episode early in a collision (-1) pays (trained so, NNQL learned to crash: 81.5% collisions);
+    at 0.01 a collision weighs as much as 100 moves and Q-targets stay inside NNQL's [-1, 1]. The features
+    φ of a map (``map_features``: one value iteration) are computed when the map is drawn and ride
+    in the state; the auto-reset keeps the map and so its φ. The env must be built with
+    ``reward="sparse"`` and ``progress_weight=0`` (``run.build.make_env`` does).
+    """
+
+    def __init__(self, env, params, w, move_feature: bool = True):
+        w = jnp.asarray(w, jnp.float32)
+        n_w = len(FEATURES) + (len(MOVE_FEATURE_NAMES) if move_feature else 0)
+        if w.shape != (n_w,):
+            raise ValueError(f"irl_reward: the IRL weights have shape {tuple(w.shape)}; allowed is ({n_w},) "
+                             f"(features {FEATURES + (MOVE_FEATURE_NAMES if move_feature else ())})")
+        if params.reward != "sparse" or params.progress_weight != 0.0:
+            raise ValueError(f"irl_reward: the env's own reward must be 'sparse' without progress "
+                             f"(got reward={params.reward!r}, progress_weight={params.progress_weight})")
+        self.env, self.w, self.move_feature = env, w, move_feature
+        straight = float(w[0] + (w[len(FEATURES)] if move_feature else 0.0))  # r_w's part of a straight move
+        self.scale = 0.01 / max(abs(straight), 1e-9)
+
+    def __getattr__(self, name):  # spaces, num_actions, generator, ... are the wrapped env's
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    @property
+    def default_params(self):
+        return self.env.default_params
+
+    def _wrap(self, obs, es, params):
+        return obs, IRLRewardState(env=es, phi=map_features(es.map, params)[0])
+
+    def reset(self, key, params=None):
+        params = self.default_params if params is None else params
+        return self._wrap(*self.env.reset(key, params), params)
+
+    def reset_batch(self, key, n: int, params=None):
+        params = self.default_params if params is None else params
+        obs, es = self.env.reset_batch(key, n, params)
+        return obs, IRLRewardState(env=es, phi=jax.vmap(lambda m: map_features(m, params)[0])(es.map))
+
+    def learned_reward(self, phi, pos_before, pos_after, params):
+        """r_w of the step from ``pos_before`` to ``pos_after`` (unscaled)."""
+        h, w = phi.shape[:2]
+        cell = jnp.clip(jnp.floor(pos_after[::-1] / params.resolution).astype(jnp.int32), 0, jnp.array([h - 1, w - 1]))
+        f = len(FEATURES)
+        r = phi[cell[0], cell[1]] @ self.w[:f]
+        if self.move_feature:
+            r = r + self.w[f] * jnp.linalg.norm(pos_after - pos_before) / params.resolution
+        return r
+
+    def step(self, key, state: IRLRewardState, action, params=None):
+        params = self.default_params if params is None else params
+        obs, es, reward, term, trunc, info = self.env.step(key, state.env, action, params)
+        r = self.learned_reward(state.phi, state.env.pos, info["final_pos"], params)
+        info = dict(info, irl_reward=r)
+        return obs, state.replace(env=es), reward + self.scale * r, term, trunc, info
+
+    def safe_action(self, state):
+        return self.env.safe_action(state.env)
+
+    def is_safe(self, state, params=None):
+        return self.env.is_safe(state.env, params)
+
+    def apply_safe_rule(self, state, action, params=None, obs=None):
+        return self.env.apply_safe_rule(state.env, action, params, obs)

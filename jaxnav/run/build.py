@@ -29,16 +29,44 @@ ALGOS = {
 def make_env(config, env_overrides: dict | None = None):
     """``(env, env_params)`` of a learner config: its profile and backend, with the learner's
     reward settings, drive and safe-state rule written into ``EnvParams`` (plus ``env_overrides``)."""
-    overrides = {"reward": config.reward, "progress_weight": config.progress_weight,
-                 "drive": getattr(config, "drive", "diff"), **(env_overrides or {})}
+    irl_run = getattr(config, "irl_reward", "")
+    reward = {"reward": "sparse", "progress_weight": 0.0} if irl_run else \
+        {"reward": config.reward, "progress_weight": config.progress_weight}
+    overrides = {**reward, "drive": getattr(config, "drive", "diff"), **(env_overrides or {})}
     env, params = jaxnav.make(config.env, backend=config.backend, **overrides)
     if not config.safe_rule:
         params = params.replace(safe_rule=False)
+    if irl_run:
+        if getattr(config, "obs", "reactive") != "reactive":
+            raise ValueError(f"irl_reward={irl_run!r}: allowed with obs='reactive' only")
+        w, move_feature = irl_weights(irl_run)
+        env = irl.IRLRewardEnv(env, params, w, move_feature)
     if getattr(config, "obs", "reactive") == "guided":
         env = GuidedEnv(env, params=params, plan=PlanConfig(known_map=bool(getattr(config, "known_map", False))),
                         shield=SteerConfig() if getattr(config, "shield", True) else None,
                         aim=getattr(config, "guide_to", "waypoint"), bearing=getattr(config, "bearing", False))
     return env, params
+
+
+def irl_weights(run_dir) -> tuple:
+    """(w, move_feature) of the latest checkpoint of a ``maxent_irl`` run folder (``LearnerConfig.irl_reward``)."""
+    import jax
+    from pathlib import Path
+
+    from jaxnav.run import checkpoint, files
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.json").exists():
+        raise ValueError(f"irl_reward={str(run_dir)!r}: no run folder there (no config.json); allowed values are "
+                         "folders of `train.py --algo maxent_irl` runs")
+    saved = files.read_json(run_dir / "config.json", "run config")
+    if saved.get("algo") != "maxent_irl":
+        raise ValueError(f"irl_reward={str(run_dir)!r}: a {saved.get('algo')!r} run; allowed values are folders of "
+                         "`train.py --algo maxent_irl` runs")
+    learner = make_learner("maxent_irl", saved["config"])
+    abstract = jax.eval_shape(learner.init, jax.random.PRNGKey(0))
+    w, _ = checkpoint.restore_params(run_dir / "checkpoints", abstract)
+    return w, learner.config.move_feature
 
 
 def config_of(algo: str, config):
