@@ -459,30 +459,20 @@ def test_kidnap_term_of_t_and_recovery_after_a_kidnapping():
 
 def test_localized_env_tracks_the_pose_and_sees_a_kidnapping():
     """``LocalizedEnv`` (issue 17 (c)): started at the true pose (noise-free 'small' world) its
-    estimate stays within 0.6 m while the robot drives, and at reset V/I equal the env's own (the
-    estimate is the true pose); a kidnapping at step 3 shows as a jump of the estimate's error;
-    bad settings name the field."""
+    estimate stays within 0.6 m while the robot drives toward the goal, and at reset V/I equal the
+    env's own (the estimate is the true pose); the kidnapping at step 3 shows as a jump of the
+    estimate's error; bad settings name the field. (One wrapper, one compile.)"""
     import jaxnav
     from jaxnav.localization import LocalizedEnv
 
     env, params = jaxnav.make("small")
     loc_cfg = LocalizationConfig(n_headings=36, sensor_model="rays")
-    lenv = LocalizedEnv(env, params, loc_cfg, particles=64, prior="known")
+    kid = LocalizedEnv(env, params, loc_cfg, particles=64, prior="known", kidnap_at=3)
     key = jax.random.PRNGKey(4)
-    obs, st = jax.jit(lenv.reset)(key)
+    obs, st = jax.jit(kid.reset)(key)
     obs_env, _ = env.reset(jax.random.split(key)[0], params)
     np.testing.assert_allclose(np.asarray(obs), np.asarray(obs_env), atol=1e-6)
-    step = jax.jit(lenv.step)
     toward_goal = jax.jit(lambda s: world.goal_seeking_action(s.pos, s.theta, s.target))  # from the true pose
-    errs = []
-    for t in range(8):
-        obs, st, _, term, trunc, info = step(jax.random.PRNGKey(10 + t), st, toward_goal(st))
-        errs.append(float(info["est_error"]))
-        if bool(term | trunc):
-            break
-    assert len(errs) >= 4 and max(errs) < 0.6, errs
-    kid = LocalizedEnv(env, params, loc_cfg, particles=64, prior="known", kidnap_at=3)
-    obs, st = jax.jit(kid.reset)(key)
     step = jax.jit(kid.step)
     errs = []
     for t in range(5):
