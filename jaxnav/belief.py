@@ -86,7 +86,7 @@ from flax import struct
 
 from jaxnav import grid, sensors
 from jaxnav.checks import checker
-from jaxnav.env import NavEnv
+from jaxnav.env import EnvWrapper, NavEnv
 from jaxnav.types import FREE, EnvParams, EnvState, EnvStateView, Map
 
 _NEVER = -(2**30)  # tile stamp of "never"
@@ -824,7 +824,7 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
 # ---------------------------------------------------------------------------------------------
 # The wrapper
 # ---------------------------------------------------------------------------------------------
-class BeliefEnv:
+class BeliefEnv(EnvWrapper):
     """A ``NavEnv`` whose state carries the robot's occupancy belief (and route belief).
 
     ``BeliefEnv(env, cfg=BeliefConfig(), plan=PlanConfig())``; ``plan=None`` keeps only the
@@ -843,15 +843,6 @@ class BeliefEnv:
         self.geo = Geometry.of(env.default_params if params is None else params)
         self.ev = evidence(self.geo, self.cfg)
         self.name = getattr(env, "name", "custom") + "+belief"
-
-    def __getattr__(self, name):  # everything else is the wrapped env's (spaces, num_actions, ...)
-        if name == "env":
-            raise AttributeError(name)
-        return getattr(self.env, name)
-
-    @property
-    def default_params(self) -> EnvParams:
-        return self.env.default_params
 
     def layout(self, shape) -> Layout:
         return make_layout(tuple(int(s) for s in shape), self.geo, self.cfg, self.plan_cfg)

@@ -114,6 +114,21 @@ def target_sector(pos: jax.Array, theta: jax.Array, target: jax.Array) -> jax.Ar
     return jnp.argmax(dirs @ delta).astype(jnp.int32)
 
 
+class EnvWrapper:
+    """The base of the wrappers that hold an env as ``self.env`` (``belief.BeliefEnv``,
+    ``localization.LocalizedEnv``, ``learners.irl.IRLRewardEnv``): every attribute a wrapper does not
+    define is the wrapped env's (spaces, num_actions, generator, ...), its default params too."""
+
+    def __getattr__(self, name):
+        if name == "env":  # not set yet (e.g. while unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    @property
+    def default_params(self) -> EnvParams:
+        return self.env.default_params
+
+
 class NavEnv:
     """Robot navigation on a batch-friendly map; the map generator is fixed per env.
 

@@ -80,6 +80,7 @@ from flax import struct
 from jax.scipy.special import ndtr
 
 from jaxnav import geometry, sensors, world
+from jaxnav.env import EnvWrapper
 from jaxnav.checks import checker, fail_unless
 from jaxnav.types import ACTION_STEP_SIGN, ACTION_TURNS_DEG, FREE, NUM_ACTIONS, Discs, EnvParams, EnvStateView, Map
 
@@ -777,7 +778,7 @@ class PoseBeliefState(EnvStateView):
     kid_theta: jax.Array  # float32 []
 
 
-class LocalizedEnv:
+class LocalizedEnv(EnvWrapper):
     """A ``NavEnv`` whose policy knows its pose only through Monte Carlo localization (issue 17 (c);
     thesis §4.2.2, §4.4.2): the map is known, the pose is not.
 
@@ -809,15 +810,6 @@ class LocalizedEnv:
         fail_unless(obs_size(params) == 20 and params.num_rays == 9,
                     "LocalizedEnv: the env's observation must be eq. 5.13's 20 values (9 rays, reactive)")
         self.env, self.loc, self.n_particles, self.prior, self.kidnap_at = env, Localizer(params, cfg), particles, prior, kidnap_at
-
-    def __getattr__(self, name):  # spaces, num_actions, layouts, ... are the wrapped env's
-        if name == "env":
-            raise AttributeError(name)
-        return getattr(self.env, name)
-
-    @property
-    def default_params(self) -> EnvParams:
-        return self.env.default_params
 
     def _model(self, m: Map) -> PoseModel:
         """The particle filter's view of map ``m`` (no histogram tables, no likelihood field)."""

@@ -57,6 +57,7 @@ import optax
 from flax import struct
 
 from jaxnav import geometry, grid, world
+from jaxnav.env import EnvWrapper
 from jaxnav.types import EnvStateView
 from jaxnav.checks import require_option as need
 from jaxnav.learners.common import LearnerConfig, ParallelEnvs, train_fn
@@ -377,7 +378,7 @@ class IRLRewardState(EnvStateView):
     phi: jax.Array
 
 
-class IRLRewardEnv:
+class IRLRewardEnv(EnvWrapper):
     """A ``NavEnv`` whose reward is MaxEnt IRL's learned one (issue 18, item 4: "then NNQL trained on
     the learned reward"; ``LearnerConfig.irl_reward``).
 
@@ -405,15 +406,6 @@ class IRLRewardEnv:
         self.env, self.w, self.move_feature = env, w, move_feature
         straight = float(w[0] + (w[len(FEATURES)] if move_feature else 0.0))  # r_w's part of a straight move
         self.scale = 0.01 / max(abs(straight), 1e-9)
-
-    def __getattr__(self, name):  # spaces, num_actions, generator, ... are the wrapped env's
-        if name == "env":
-            raise AttributeError(name)
-        return getattr(self.env, name)
-
-    @property
-    def default_params(self):
-        return self.env.default_params
 
     def _wrap(self, obs, es, params):
         return obs, IRLRewardState(env=es, phi=map_features(es.map, params)[0])
