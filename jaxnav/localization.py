@@ -661,6 +661,18 @@ class Localizer:
         theta = (k.astype(jnp.float32) + jax.random.uniform(k_t, (n,)) - 0.5) * jnp.float32(self.bin_width)
         return Particles(pos=pos, theta=world.wrap_angle(theta), weight=jnp.full((n,), 1.0 / n, jnp.float32))
 
+    def uniform_poses(self, key: jax.Array, free: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
+        """``n`` poses uniform over S: a free state cell (``free`` [H, W]), a position uniform in it and
+        a heading uniform on the circle (the distribution of ``sample_particles`` of
+        ``uniform_prior``, without building the [n_headings, H, W] histogram)."""
+        h, w = free.shape
+        k_c, k_x, k_t = jax.random.split(key, 3)
+        idx = jax.random.categorical(k_c, jnp.where(free.reshape(-1), 0.0, -jnp.inf), shape=(n,))
+        r, c = idx // w, idx % w
+        u = jax.random.uniform(k_x, (n, 2))
+        pos = jnp.stack([(c + u[:, 0]) * self.cell, (r + u[:, 1]) * self.cell], -1).astype(jnp.float32)
+        return pos, jax.random.uniform(k_t, (n,), minval=-jnp.pi, maxval=jnp.pi)
+
     def _cell_free(self, model: PoseModel, pos: jax.Array) -> jax.Array:
         res = self.cell
         h, w = model.free.shape
@@ -682,8 +694,8 @@ class Localizer:
         p = p.replace(pos=jnp.where(ok[:, None], pos, p.pos), theta=theta)
         if kidnap:  # the kidnap term of T: each particle to a uniform pose with that probability
             jump = jax.random.uniform(k_jump, (n,)) < self.cfg.p_kidnap
-            new = self.sample_particles(k_new, self.uniform_prior(model), n)
-            p = p.replace(pos=jnp.where(jump[:, None], new.pos, p.pos), theta=jnp.where(jump, new.theta, p.theta))
+            pos_u, theta_u = self.uniform_poses(k_new, model.free, n)
+            p = p.replace(pos=jnp.where(jump[:, None], pos_u, p.pos), theta=jnp.where(jump, theta_u, p.theta))
         return p
 
     def particle_log_likelihood(self, model: PoseModel, pos: jax.Array, theta: jax.Array, z: jax.Array) -> jax.Array:
@@ -816,17 +828,6 @@ class LocalizedEnv(EnvWrapper):
         e = jnp.zeros((0,), jnp.float32)
         return PoseModel(map=m, free=self.loc.free_cells(m), free_to=e, expected=e, field=e, field_ll=e)
 
-    def _uniform(self, key: jax.Array, m: Map, n: int) -> tuple[jax.Array, jax.Array]:
-        """``n`` poses uniform over the free cells (position uniform in the cell) and headings."""
-        free = self.loc.free_cells(m)
-        h, w = free.shape
-        k_c, k_x, k_t = jax.random.split(key, 3)
-        idx = jax.random.categorical(k_c, jnp.where(free.reshape(-1), 0.0, -jnp.inf), shape=(n,))
-        r, c = idx // w, idx % w
-        u = jax.random.uniform(k_x, (n, 2))
-        pos = jnp.stack([(c + u[:, 0]) * self.loc.cell, (r + u[:, 1]) * self.loc.cell], -1).astype(jnp.float32)
-        return pos, jax.random.uniform(k_t, (n,), minval=-jnp.pi, maxval=jnp.pi)
-
     def _estimate(self, p: Particles) -> tuple[jax.Array, jax.Array]:
         near = jnp.linalg.norm(p.pos[:, None, :] - p.pos[None, :, :], axis=-1) < 1.0  # [P, P]
         best = jnp.argmax(near.astype(jnp.float32) @ p.weight)
@@ -854,10 +855,10 @@ class LocalizedEnv(EnvWrapper):
             pos = jnp.broadcast_to(es.pos, (n, 2)).astype(jnp.float32)
             theta = jnp.broadcast_to(es.theta, (n,)).astype(jnp.float32)
         else:
-            pos, theta = self._uniform(k_p, es.map, n)
+            pos, theta = self.loc.uniform_poses(k_p, self.loc.free_cells(es.map), n)
         parts = Particles(pos=pos, theta=theta, weight=jnp.full((n,), 1.0 / n, jnp.float32))
         parts = self.loc.pf_correct(k_c, self._model(es.map), parts, obs[:9] * params.max_range)
-        kp, kt = self._uniform(k_kid, es.map, 16)
+        kp, kt = self.loc.uniform_poses(k_kid, self.loc.free_cells(es.map), 16)
         clear = jax.vmap(lambda q: world.clearance(q, es.map, _no_discs(), params))(kp)
         j = jnp.argmax(clear >= 0.5)
         est_pos, est_theta = self._estimate(parts)
