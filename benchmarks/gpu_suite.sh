@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue17g (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -162,6 +162,21 @@ for s in "${steps[@]}"; do
       python3 -c "import jaxmarl" >/dev/null 2>&1 && run 90 python3 -m benchmarks.peers --skip-train --n-envs 4096 65536 \
         --repeats 3 --jaxnav-profiles thesis-250 small --no-jaxmarl-step --name peers_issue22
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16i.tar" benchmarks/results/*issue16i* \
+        benchmarks/results/*peers_issue22* 2>/dev/null; fi ;;
+    issue17g)  # (~480 s) issue 17 on the card: particle-filter throughput (target >= 1 G particle-updates/s),
+      # the full-size unknown-start table with 65,536 particles; issue 22: the env step at 0.5-1 M robots, peers rows
+      run 100 python3 -m benchmarks.localization --env maze-small --rules --throughput-robots 1024 --particles 1024 \
+        --filters rays field --name localization_throughput_issue17g_1024x1024
+      run 100 python3 -m benchmarks.localization --env maze-small --rules --throughput-robots 4096 --particles 4096 \
+        --filters field --name localization_throughput_issue17g_4096x4096
+      run 150 python3 -m benchmarks.localization --full-size --families rooms halls maze thesis-250 --maps 128 \
+        --pf-particles 65536 --pf-pool 16 --pf-inject-pool 16384 --name localization_fullsize_issue17g
+      run 70 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes --n-envs 524288 1048576 \
+        --steps 50 --repeats 2 --map-pool 4096 --name env_throughput_issue17g_1M
+      wheels jaxmarl jaxtyping wadler_lindig
+      python3 -c "import jaxmarl" >/dev/null 2>&1 && run 60 python3 -m benchmarks.peers --skip-train --n-envs 4096 65536 \
+        --repeats 3 --jaxnav-profiles thesis-250 small --no-jaxmarl-step --name peers_issue22
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17g.tar" benchmarks/results/*issue17g* \
         benchmarks/results/*peers_issue22* 2>/dev/null; fi ;;
     *) echo "unknown step $s" ;;
   esac
