@@ -52,8 +52,8 @@ occupied) so the window's inflation and edges never leave them.
 (``grid.coarse_factor``: 2 m, 125 x 125 for 250 m maps) whose node/edge passability comes from the fine
 belief grown by the robot radius (``grid.coarse_passability``: edges, so a door stays open),
 unknown = free. It is recomputed only in the step's window; outside it the stored flags stay
-(stale tiles read as free). Object-made blockages are stored beside the static ones with a stamp
-and fall back to the static flags ``obj_ttl`` steps after they were last confirmed. An int16
+(stale tiles read as free). Object-made blockages are stored beside the static ones, with the time their tile was last
+written (the window writes whole tiles), and fall back to the static flags ``obj_ttl`` steps after they were last confirmed. An int16
 distance-to-goal field (``grid.coarse_relax``: ``sweeps`` Jacobi sweeps per step, run by
 ``grid.coarse_sweeps``, warm-started from the last step, from the octile field of the empty grid
 at an episode start). The
@@ -308,7 +308,7 @@ class PlanState:
     """Route belief of one robot: coarse flags, distance field, waypoint."""
 
     flags: jax.Array  # uint8 [hc, wc]: bits node/east/north (static) and node/east/north (with objects)
-    obj_t: jax.Array  # int16 [hc, wc]: step the object flags were last confirmed
+    tile_t: jax.Array  # int16 [ht, wt]: step the window last wrote the tile's flags (the object flags' age)
     field: jax.Array  # int16 [hc, wc]: distance to the target (COARSE_STRAIGHT per coarse cell)
     target: jax.Array  # float32 [2]: target the field is for
     waypoint: jax.Array  # float32 [2]
@@ -338,7 +338,8 @@ def init_belief(lay: Layout, cfg: BeliefConfig) -> Belief:
 
 def init_plan(lay: Layout, target: jax.Array) -> PlanState:
     z = jnp.zeros((lay.hc, lay.wc), jnp.int16)
-    return PlanState(flags=jnp.zeros((lay.hc, lay.wc), jnp.uint8), obj_t=z - 2**15, field=z,
+    return PlanState(flags=jnp.zeros((lay.hc, lay.wc), jnp.uint8),
+                     tile_t=jnp.full((lay.ht, lay.wt), -(2**15), jnp.int16), field=z,
                      target=jnp.full((2,), jnp.inf, jnp.float32), waypoint=jnp.asarray(target, jnp.float32),
                      last_pos=jnp.full((2,), jnp.inf, jnp.float32), anchor=jnp.full((2,), jnp.inf, jnp.float32),
                      stall=jnp.int32(0), recover=jnp.int32(0))
@@ -551,7 +552,7 @@ def _route_nodes(p: PlanState, b: Belief, time, target, lay: Layout, cfg: Belief
     else:
         rep = lay.tile // lay.f
         fresh = jnp.repeat(jnp.repeat(b.tile_ep[1:-1, 1:-1] == b.episode, rep, 0), rep, 1)
-        recent = fresh & (time - p.obj_t.astype(jnp.int32) < cfg.obj_ttl)
+        recent = fresh & jnp.repeat(jnp.repeat(time - p.tile_t.astype(jnp.int32) < cfg.obj_ttl, rep, 0), rep, 1)
         bits = jnp.where(fresh, jnp.where(recent, p.flags >> 3, p.flags & 7), jnp.asarray(_default_flags(lay)) & 7)
     node, east, north = _unpack(bits)
     gc = coarse_cell(target, lay, res)
@@ -693,11 +694,12 @@ def plan_update(p: PlanState, b: Belief, win: dict, pos: jax.Array, time, target
     co = win["tile0"] * (lay.tile // f)  # coarse origin of the window
     known = pcfg.known_map  # the ablation: the true map's flags stay, the field is exact from the start
     if not known:
-        old_t = jax.lax.dynamic_slice(p.obj_t, (co[0], co[1]), bits_s.shape)
+        # The window writes whole tiles, so a tile's write time is the age of every object flag in
+        # it that differs from the static one (where the two agree, the age is never read).
         flags = jax.lax.dynamic_update_slice(p.flags, bits_s | (bits_a << 3), (co[0], co[1]))
-        obj_t = jax.lax.dynamic_update_slice(p.obj_t, jnp.where(bits_s != bits_a, time, old_t).astype(jnp.int16),
-                                             (co[0], co[1]))
-        p = p.replace(flags=flags, obj_t=obj_t)
+        tile_t = jax.lax.dynamic_update_slice(p.tile_t, jnp.full((lay.wy, lay.wx), time, jnp.int16),
+                                              (win["tile0"][0], win["tile0"][1]))
+        p = p.replace(flags=flags, tile_t=tile_t)
     node, east, north, gc = _route_nodes(p, b, time, target, lay, cfg, res, known)
     bits = grid.coarse_open_bits(node, east, north)  # [hc, wc] uint8: the route graph, packed
     restart = jnp.any(p.target != target) if known else (time == 0) | jnp.any(p.target != target)

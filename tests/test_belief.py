@@ -303,4 +303,39 @@ def test_memory_per_env_on_250m_maps():
     b = bl.memory_bytes(jax.eval_shape(lambda: bl.init_belief(lay, cfg)))
     p = bl.memory_bytes(jax.eval_shape(lambda: bl.init_plan(lay, jnp.zeros(2))))
     print(f"\nbelief memory per env (250 x 250 map): occupancy {b / 1024:.1f} KiB, route {p / 1024:.1f} KiB")
-    assert b <= 140 * 1024 and p <= 84 * 1024
+    assert b <= 140 * 1024 and p <= 52 * 1024  # the object flags' age per tile (2 KiB), not per coarse cell
+
+
+def test_object_blockage_of_the_route_expires_obj_ttl_steps_after_its_tile_was_last_written():
+    """Hand example on a 64 x 64 grid (8-cell tiles, 2-cell coarse cells: 4 x 4 coarse cells per
+    tile): coarse cell (5, 9) (tile (1, 2)) is open in the static flags and closed by an object, its
+    tile last written at step 40; coarse cell (20, 20) (tile (5, 5)) likewise, written at step 0. The
+    route graph reads each closed while ``time - written < obj_ttl`` and open after; a stale tile
+    (another episode) reads as free whatever its flags."""
+    env, params = helpers.make_env("small")
+    geo = bl.Geometry.of(params)
+    cfg, pcfg = bl.BeliefConfig(obj_ttl=30), bl.PlanConfig()
+    lay = bl.make_layout((64, 64), geo, cfg, pcfg)
+    assert (lay.f, lay.tile, lay.hc, lay.ht) == (2, 8, 32, 8)
+    b = bl.init_belief(lay, cfg).replace(episode=jnp.int32(3))
+    b = b.replace(tile_ep=b.tile_ep.at[1:-1, 1:-1].set(3))  # every tile of this episode
+    p = bl.init_plan(lay, jnp.zeros(2))
+    free_bits = bl._pack(*(jnp.ones((lay.hc, lay.wc), bool),) * 3)
+    flags = free_bits | (free_bits << 3)
+    for c in [(5, 9), (20, 20)]:
+        flags = flags.at[c].set(free_bits[c] | 0)  # object bits: node closed
+    tile_t = p.tile_t.at[1, 2].set(40).at[5, 5].set(0)
+    p = p.replace(flags=flags, tile_t=tile_t)
+    target = jnp.array([60.5, 60.5])
+
+    def node_open(time, belief=b):
+        node = bl._route_nodes(p, belief, jnp.int32(time), target, lay, cfg, geo.resolution)[0]
+        return bool(node[5, 9]), bool(node[20, 20])
+
+    assert node_open(0) == (False, False)
+    assert node_open(29) == (False, False)
+    assert node_open(30) == (False, True)  # (20, 20): obj_ttl steps after its tile's write
+    assert node_open(69) == (False, True)
+    assert node_open(70) == (True, True)
+    stale = b.replace(tile_ep=b.tile_ep.at[2, 3].set(2))  # tile (1, 2) of the last episode
+    assert node_open(0, stale) == (True, False)

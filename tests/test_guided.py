@@ -120,7 +120,7 @@ def test_guided_observation_against_references(drive):
     t = int(np.nonzero(~out["done"])[0][-1])
     s = _state_at(env, params, out["pos"][t], out["theta"][t])
     from jaxnav import belief as bl
-    p = bl.PlanState(flags=None, obj_t=None, field=jnp.asarray(out["field"][t]), target=jnp.asarray(goal, jnp.float32),
+    p = bl.PlanState(flags=None, tile_t=None, field=jnp.asarray(out["field"][t]), target=jnp.asarray(goal, jnp.float32),
                      waypoint=jnp.asarray(out["wp"][t]))
     og = np.asarray(goal_env.guide(jnp.asarray(out["obs"][t]), s.pos, s.theta, s, p, s.target, params))
     assert round(og[NUM_RAYS] * 8) == np_sector(out["pos"][t], out["theta"][t], goal)
@@ -375,7 +375,7 @@ def test_bearing_option_appends_the_relative_bearing_of_the_waypoint():
     assert gb.observation_space(params).shape == (GUIDED_OBS_SIZE + 2,)
     s = _state_at(env, params, (6.5, 8.5), 0.3)
     lay = genv.layout(s.map.shape)
-    p = bl.PlanState(flags=None, obj_t=None, field=jnp.zeros((lay.hc, lay.wc), jnp.int16),
+    p = bl.PlanState(flags=None, tile_t=None, field=jnp.zeros((lay.hc, lay.wc), jnp.int16),
                      target=jnp.asarray(s.target), waypoint=jnp.array([9.5, 12.5], jnp.float32))
     plain = env.observation(jax.random.key(0), s, params)
     o21 = np.asarray(genv.guide(plain, s.pos, s.theta, s, p, s.target, params))
