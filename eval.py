@@ -11,7 +11,8 @@ optimum, beside it), steps and energy; writes report.md, eval.json and Fig. 5.2-
 exploring runs, as the thesis selects) into ``<run>/eval/``. ``--animate K`` adds an animated
 GIF (``episodes.gif``; an MP4 beside it when ffmpeg is on PATH) of the greedy episodes on the first
 K held-out maps, recorded in one jitted rollout (``evaluation.record_heldout``) and drawn by
-``viewer.animate``. ``--json`` prints one JSON line on stdout (the progress lines go to stderr) for scripts.
+``viewer.animate``. ``--planner NAME --env FAMILY`` evaluates a non-learning navigator (the belief
+planner, the value-iteration oracle, the IR wall follower) the same way, with no checkpoint. ``--json`` prints one JSON line on stdout (the progress lines go to stderr) for scripts.
 A missing, partial, corrupt (array checksums are verified) or incompatible checkpoint exits with
 status 2 and one line saying which and why; ``--fallback`` evaluates the latest earlier step that
 verifies instead. eval.json is strict JSON: a statistic without a value is null, with a note why.
@@ -35,6 +36,9 @@ class Args:
 
     run: Optional[Path] = None
     """run folder written by train.py (positional)"""
+    planner: Optional[Literal["belief_planner", "known_map_planner", "value_iteration", "thermal"]] = None
+    """evaluate a non-learning navigator instead of a checkpoint (no run folder; give --env): the
+    planners the learners are measured against (jaxnav.planners.navigators); output in runs/planner_NAME/eval"""
     checkpoint: Optional[Path] = None
     """checkpoint folder (default RUN/checkpoints); the run config is read from its parent"""
     step: Optional[int] = None
@@ -188,8 +192,17 @@ def _main(argv=None) -> int:
     if argv and not argv[0].startswith("-"):
         argv = ["--run", argv[0]] + argv[1:]
     args = tyro.cli(Args, args=argv)
-    if args.run is None and args.checkpoint is None:
-        return fail("give a run folder (python eval.py runs/NAME) or --checkpoint DIR")
+    if args.planner is not None:
+        if args.run is not None or args.checkpoint is not None:
+            return fail(f"--planner={args.planner!r} evaluates a navigator without a checkpoint: give it or a run folder, not both")
+        if not args.env:
+            return fail(f"--planner={args.planner!r}: give the env(s) to evaluate on with --env (a profile, scene:PATH or 'all')")
+        for flag, bad in (("--localize", args.localize != "none"), ("--fig-runs", args.fig_runs != 0),
+                          ("--step", args.step is not None), ("--fallback", args.fallback)):
+            if bad:
+                return fail(f"{flag}: allowed only with a checkpoint (the navigators are deterministic and not trained)")
+    elif args.run is None and args.checkpoint is None:
+        return fail("give a run folder (python eval.py runs/NAME), --checkpoint DIR or --planner NAME")
     if args.n_maps < 1 or args.batch < 1:
         return fail(f"--n-maps={args.n_maps}, --batch={args.batch}: allowed values are integers >= 1")
     if args.fig_runs < 0:
@@ -208,6 +221,14 @@ def _main(argv=None) -> int:
     from jaxnav.run import checkpoint, files, trainer
 
     checkpoint.quiet()
+    if args.planner is not None:
+        try:
+            names = env_names(args.env, "")
+            learners = {e: PlannerRun(args.planner, e) for e in names}
+        except (ValueError, TypeError, OSError) as e:
+            return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+        run_dir = Path("runs") / f"planner_{args.planner}"
+        return _evaluate(args, learners, names, None, args.planner, None, {}, "-", run_dir, names[0])
     ckpt_dir = args.checkpoint or args.run / "checkpoints"
     run_dir = args.run or Path(ckpt_dir).parent
     cfg_file = run_dir / "config.json"
@@ -232,11 +253,6 @@ def _main(argv=None) -> int:
         step = int(meta["step"])
     except (checkpoint.CheckpointError, ValueError, TypeError, OSError) as e:
         return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
-    out_dir = args.out or run_dir / "eval"
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        return fail(f"--out={out_dir}: cannot create the output folder ({e.strerror or e})")
     try:
         names = env_names(args.env, algo.config.env)
         learners = {e: learner_on(algo_name, config, e, algo) for e in names}
@@ -244,12 +260,49 @@ def _main(argv=None) -> int:
             learners = {e: localized(lrn, args) for e, lrn in learners.items()}
     except (ValueError, TypeError, OSError) as e:
         return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+    return _evaluate(args, learners, names, net, algo_name, step, meta, ckpt_dir, run_dir, algo.config.env)
+
+
+class PlannerRun:
+    """A navigator of ``jaxnav.planners.navigators`` on env ``env_name`` in a learner's shape (``env``,
+    ``env_params``, ``policy(net)``) for the evaluation loop; it has no network."""
+
+    def __init__(self, planner: str, env_name: str):
+        import jaxnav
+        from jaxnav.planners import navigators
+
+        env, self.env_params = jaxnav.make(env_name)
+        self.env, self._policy = navigators.make(planner, env, self.env_params)
+
+    def policy(self, net=None):
+        return self._policy
+
+
+def _evaluate(args, learners: dict, names: list, net, algo_name: str, step, meta: dict, ckpt_dir, run_dir,
+              own_env: str) -> int:
+    """Every env's held-out (and round-trip) rows, the report, figures and animations (a checkpoint's
+    or a navigator's: ``net`` None)."""
+    import jax
+
+    from jaxnav import evaluation, viewer
+    from jaxnav.run import files
+
+    out_dir = args.out or run_dir / "eval"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return fail(f"--out={out_dir}: cannot create the output folder ({e.strerror or e})")
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
-    say(f"loaded {algo_name} checkpoint step {step} ({meta.get('env_steps', '?')} env steps) from {ckpt_dir}")
+    if args.planner is None:
+        say(f"loaded {algo_name} checkpoint step {step} ({meta.get('env_steps', '?')} env steps) from {ckpt_dir}")
+    else:
+        say(f"navigator {algo_name} (no checkpoint: nothing trained)")
 
     report = {"algo": algo_name, "checkpoint": str(ckpt_dir), "step": step, "env_steps": meta.get("env_steps"),
-              "env": algo.config.env, "heldout_seed": args.seed, "n_maps": args.n_maps, "device": str(jax.devices()[0]),
+              "env": own_env, "heldout_seed": args.seed, "n_maps": args.n_maps, "device": str(jax.devices()[0]),
               "envs": {}}
+    if args.planner is not None:
+        report["planner"] = args.planner
     if args.localize != "none":
         report["localize"] = {"prior": args.localize, "particles": args.particles, "kidnap_at": args.kidnap_at,
                               "p_kidnap": args.p_kidnap}
@@ -277,7 +330,8 @@ def _main(argv=None) -> int:
         report["envs"][e] = rows
         if k == 0:
             report.update(rows)  # the first env's rows also stay at the top level, as before --env
-    label = f"{run_dir.resolve().name}, {algo_name} step {step}"  # every figure's title names run, step and family
+    label = (f"{run_dir.resolve().name}, {algo_name} step {step}" if args.planner is None  # every figure's title
+             else f"navigator {algo_name}")  # names the run, step and family
     try:
         files.write_json(out_dir / "eval.json", report)
         fig_files = [draw_fig5_2(out_dir, e, lrn, params, first, algo_name, net, args, k == 0, label)
@@ -403,9 +457,15 @@ def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
         return f"{x['mean']:.3f} [{_num(x['ci95'][0])}, {_num(x['ci95'][1])}]"
 
     na = {"mean": float("nan"), "mean_note": "not measured"}
-    lines = [f"# Evaluation of {r['algo']} (trained on {r['env']}), checkpoint step {r['step']}", "",
-             f"Checkpoint: `{r['checkpoint']}` ({r['env_steps']} env steps). Held-out seed {r['heldout_seed']}, "
-             f"{r['n_maps']} maps per env, drawn apart from the training maps. Device: {r['device']}.", "",
+    if r.get("planner"):
+        head = [f"# Evaluation of the navigator {r['planner']} (not trained)", "",
+                f"Held-out seed {r['heldout_seed']}, {r['n_maps']} maps per env (`evaluation.heldout_keys`, the "
+                f"maps a checkpoint is evaluated on). Device: {r['device']}.", ""]
+    else:
+        head = [f"# Evaluation of {r['algo']} (trained on {r['env']}), checkpoint step {r['step']}", "",
+                f"Checkpoint: `{r['checkpoint']}` ({r['env_steps']} env steps). Held-out seed {r['heldout_seed']}, "
+                f"{r['n_maps']} maps per env, drawn apart from the training maps. Device: {r['device']}.", ""]
+    lines = head + [
              "| env | scenario | success | collision | timeout | SPL | SPL vs L8 | path length (m) | L* (m) | L8 (m) "
              "| steps | energy |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -76,9 +76,8 @@ def main(argv=None):
         args.families, args.maps = ["small"], 2
 
     import jaxnav
-    from jaxnav import belief, evaluation
-    from jaxnav.planners import belief_planner, reactive
-    from jaxnav.planners.vi_planner import VIPlanner
+    from jaxnav import evaluation
+    from jaxnav.planners import navigators
     from jaxnav.run import checkpoint, trainer
     from jaxnav.run.build import make_learner
 
@@ -106,23 +105,13 @@ def main(argv=None):
                 name = (f"{meta['algo']} {obs} (trained on {meta['config']['env']}"
                         + (f", step {meta['step']}" if args.step is not None else "") + ")"
                         + (f" [{variant}]" if variant else ""))
-            elif method in ("belief_planner", "known_map_planner"):  # the latter: PlanConfig.known_map
-                benv = belief.BeliefEnv(env, plan=belief.PlanConfig(known_map=method == "known_map_planner"),
-                                        params=params)
-                res, _ = evaluation.evaluate_policy(benv, params, belief_planner.make_policy(benv, params), keys, args.maps,
-                                                 spl=spl)
-                name = method
-            elif method == "thermal":
-                res, _ = evaluation.evaluate_policy(env, params, reactive.make_policy(params), keys, args.maps, spl=spl)
-                name = method
-            elif method == "value_iteration":
-                planner = VIPlanner(env, params)
-                pol = lambda obs, st: planner.policy(planner.plan(st.map))(obs, st)
-                res, _ = evaluation.evaluate_policy(env, params, pol, keys, args.maps, spl=spl)
-                name = "value_iteration (sees the map)"
+            elif method in navigators.NAVIGATORS:
+                nav_env, pol = navigators.make(method, env, params)
+                res, _ = evaluation.evaluate_policy(nav_env, params, pol, keys, args.maps, spl=spl)
+                name = "value_iteration (sees the map)" if method == "value_iteration" else method
             else:
-                raise ValueError(f"--methods {method!r}: allowed values are learner, belief_planner, known_map_planner, "
-                                 "thermal, value_iteration")
+                raise ValueError(f"--methods {method!r}: allowed values are learner, "
+                                 + ", ".join(navigators.NAVIGATORS))
             ratio = (res["path_length_successful"]["mean"] / res["optimal_length"]["mean"]
                      if res["success"]["count"] and spl else float("nan"))
             row = {"family": fam, "method": name, "maps": args.maps, "max_steps": int(params.max_steps),

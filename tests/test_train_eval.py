@@ -99,17 +99,56 @@ def test_eval_py_localize(trained_run, tmp_path):
     assert p.returncode == 2 and "particles=1: allowed values are integers >= 2" in p.stderr
 
 
-def test_eval_py_animate(trained_run, tmp_path, capsys, monkeypatch):
-    """``eval.py --animate K`` (through its main(), in process): a GIF of K held-out episodes with
-    ceil(longest episode / stride) + 1 frames that Pillow opens; bad values name the flag."""
+def _eval_module(monkeypatch):
+    """eval.py as a module (its main() in process)."""
     import importlib.util
-
-    from PIL import Image
 
     spec = importlib.util.spec_from_file_location("eval_script", ROOT / "eval.py")
     ev = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, "eval_script", ev)  # its dataclasses look their module up
     spec.loader.exec_module(ev)
+    return ev
+
+
+def test_eval_py_planner(tmp_path, capsys, monkeypatch):
+    """``--planner thermal --env ...``: a navigator evaluated with no checkpoint, row for row what
+    ``evaluation.evaluate_policy`` gives for ``reactive.make_policy`` on the same held-out maps;
+    a navigator with a run, without --env or with a checkpoint-only flag is refused by name."""
+    import jaxnav
+    from jaxnav import evaluation
+    from jaxnav.planners import navigators, reactive
+
+    out = tmp_path / "ev"
+    ev = _eval_module(monkeypatch)
+    assert ev.main(["--planner", "thermal", "--env", "scene:scenes/tiny.txt", "--n-maps", "3", "--batch", "3",
+                    "--no-round-trip", "--out", str(out)]) == 0
+    report = json.loads((out / "eval.json").read_text())
+    assert report["planner"] == "thermal" and report["step"] is None
+    env, params = jaxnav.make("scene:scenes/tiny.txt")
+    ref, _ = evaluation.evaluate_policy(env, params, reactive.make_policy(params), evaluation.heldout_keys(0, 3), 3)
+    got = report["envs"]["scene:scenes/tiny.txt"]["heldout"]
+    for k in ("success", "collision", "timeout"):
+        assert got[k]["count"] == ref[k]["count"], k
+    np.testing.assert_allclose(got["path_length_successful"]["mean"], ref["path_length_successful"]["mean"], rtol=1e-6)
+    assert (out / "report.md").read_text().startswith("# Evaluation of the navigator thermal")
+    capsys.readouterr()
+    for argv, msg in [(["--planner", "thermal"], "give the env(s) to evaluate on with --env"),
+                      (["runs/x", "--planner", "thermal", "--env", "small"], "not both"),
+                      (["--planner", "thermal", "--env", "small", "--localize", "known"], "--localize: allowed only with a checkpoint")]:
+        assert ev.main(argv) == 2
+        assert msg in capsys.readouterr().err
+    import typing
+
+    hint = typing.get_type_hints(ev.Args, globalns=vars(ev))["planner"]  # Optional[Literal[...]]
+    assert set(navigators.NAVIGATORS) == set(typing.get_args(typing.get_args(hint)[0]))
+
+
+def test_eval_py_animate(trained_run, tmp_path, capsys, monkeypatch):
+    """``eval.py --animate K`` (through its main(), in process): a GIF of K held-out episodes with
+    ceil(longest episode / stride) + 1 frames that Pillow opens; bad values name the flag."""
+    from PIL import Image
+
+    ev = _eval_module(monkeypatch)
     out = tmp_path / "ev"
     assert ev.main([str(trained_run), "--n-maps", "2", "--batch", "2", "--no-round-trip", "--animate", "2",
                     "--animate-stride", "10", "--out", str(out)]) == 0
