@@ -31,6 +31,14 @@ demonstration transitions are listed beside them, not added. BC does not depend 
     python -m benchmarks.demonstrations --obs guided --demonstrators belief_planner --env rooms --episodes 0 200 \
         --n-maps 100 --nnql-updates 125 250 500 1000 2000 --n-envs 32 --demo-margin 0.05 --no-bc \
         --name demonstrations_guided_rooms_budget
+
+``--no-safe-rule`` measures the learned network alone: every trained learner (NNQL, seeded or not, and
+BC) runs without the safe-state rule (thesis §5.3.6) and, with ``--obs guided``, without the shield, in
+training, in the held-out evaluation (the evaluating learners are built from the same configs) and
+in the demonstrators' recording (so every demonstrated transition is trained on):
+
+    python -m benchmarks.demonstrations --env thesis-250 --episodes 0 200 --n-maps 100 --no-bc --no-safe-rule \
+        --nnql-updates 1000 2000 4000 8000 16000 32000 --n-envs 64 --name demonstrations_nosafe_thesis250_budget
 """
 from __future__ import annotations
 
@@ -69,6 +77,9 @@ def parse_args(argv=None):
     p.add_argument("--target", type=float, default=0.95,
                    help="held-out success the sweep's 'env steps to target' summary asks for")
     p.add_argument("--no-bc", action="store_true", help="skip the behaviour-cloning rows")
+    p.add_argument("--no-safe-rule", action="store_true",
+                   help="train and evaluate every learner (and record the demonstrations) without the safe-state "
+                        "rule and, with --obs guided, without the shield: the network alone is measured")
     p.add_argument("--from-json", nargs="+", default=None, metavar="JSON",
                    help="train nothing: merge the rows of these result files (e.g. two budget sweeps of one "
                         "setting) and write their table and summary under --name")
@@ -89,13 +100,8 @@ def main(argv=None):
     if args.demonstrators is None:
         args.demonstrators = ["belief_planner"] if args.obs == "guided" else ["vi", "vi_noisy"]
     t_start = time.time()
-    preset = train_py_defaults if args.obs == "guided" else reactive_defaults
-    extra = {} if args.updates_per_step is None else {"updates_per_step": args.updates_per_step}
     budgets = sorted(set(args.nnql_updates))
-    nnql_cfg = preset(env=args.env, n_envs=args.n_envs, num_updates=budgets[0], batch_size=256,
-                      replay_capacity=50_000, learning_starts=256, maps_refresh_every=0, **extra)
-    bc_cfg = bc.BCConfig(env=args.env, obs=args.obs, bearing=nnql_cfg.bearing, n_envs=8, num_updates=args.bc_updates, reward=nnql_cfg.reward,
-                         progress_weight=nnql_cfg.progress_weight, hidden=nnql_cfg.hidden)
+    nnql_cfg, bc_cfg = learner_configs(args)
     # One learner of each kind evaluates every row (the policy does not depend on the demonstrations),
     # so the evaluation compiles once per kind.
     evaluators = {"nnql": make_learner("nnql", nnql_cfg), "bc": make_learner("bc", bc_cfg)}
@@ -152,10 +158,10 @@ def main(argv=None):
     if 0 in args.episodes:
         for b in budgets:
             add("nnql (scratch)", "-", 0, 0, "nnql", dataclasses.replace(nnql_cfg, num_updates=b))
-    for demo in args.demonstrators:
+    for demo in args.demonstrators if most > 0 else []:  # --episodes 0 alone: scratch only
         dcfg = dm.DemoConfig(profile=args.env, demonstrator=demo, episodes=most, seed=args.seed, epsilon=args.epsilon,
                              obs=args.obs, bearing=nnql_cfg.bearing, reward=nnql_cfg.reward,
-                             progress_weight=nnql_cfg.progress_weight)
+                             progress_weight=nnql_cfg.progress_weight, safe_rule=nnql_cfg.safe_rule)
         if args.score_demonstrator:
             score_demonstrator(demo, dcfg)
         t0 = time.time()
@@ -164,7 +170,7 @@ def main(argv=None):
         for n_ep in sorted(e for e in args.episodes if e > 0):
             d = rec.first(n_ep)
             path = dm.save(tmp / f"{demo}_{n_ep}.npz", d)
-            n_tr = int(np.sum(d.prop != 0))
+            n_tr = int(d.trained(nnql_cfg.safe_rule)["action"].shape[0])  # the transitions a learner trains on
             es = float(d.success.mean())
             if not args.no_bc:
                 add("bc", demo, n_ep, n_tr, "bc", dataclasses.replace(bc_cfg, demos=str(path)), es)
@@ -185,6 +191,19 @@ def main(argv=None):
     common.print_table(table, paths)
 
 
+def learner_configs(args):
+    """(NNQL config, BC config) of a run (NNQL at the sweep's smallest budget). With ``--no-safe-rule``
+    both have the safe-state rule and the shield off; the evaluating learners are built from them too."""
+    preset = train_py_defaults if args.obs == "guided" else reactive_defaults
+    extra = {} if args.updates_per_step is None else {"updates_per_step": args.updates_per_step}
+    rule = {"safe_rule": False, "shield": False} if args.no_safe_rule else {}
+    nnql_cfg = preset(env=args.env, n_envs=args.n_envs, num_updates=min(args.nnql_updates), batch_size=256,
+                      replay_capacity=50_000, learning_starts=256, maps_refresh_every=0, **extra, **rule)
+    bc_cfg = bc.BCConfig(env=args.env, obs=args.obs, bearing=nnql_cfg.bearing, n_envs=8, num_updates=args.bc_updates,
+                         reward=nnql_cfg.reward, progress_weight=nnql_cfg.progress_weight, hidden=nnql_cfg.hidden, **rule)
+    return nnql_cfg, bc_cfg
+
+
 def render(rows: list[dict], args, budgets: list[int], updates_per_step: int):
     """The markdown table of a run (and, for a budget sweep, its "env steps to target" summary)."""
     lines = [f"Held-out greedy success on {args.n_maps} `{args.env}` maps (95% Wilson interval) and SPL vs L8; "
@@ -192,7 +211,9 @@ def render(rows: list[dict], args, budgets: list[int], updates_per_step: int):
              f"NNQL: {args.n_envs} robots x {' / '.join(map(str, budgets))} updates, {updates_per_step} SGD step(s) per "
              f"update (demo ratio {args.demo_ratio}, margin {args.demo_margin}); "
              + (f"BC: {args.bc_updates} SGD steps. " if any(r["method"] == "bc" for r in rows) else "no BC rows. ")
-             + "Demonstrations: non-safe transitions used.", "",
+             + ("**No safe-state rule, no shield** (--no-safe-rule: the network alone, in training and evaluation); "
+                "demonstrations: all transitions used." if getattr(args, "no_safe_rule", False)
+                else "Demonstrations: non-safe transitions used."), "",
              "| method | demonstrator | demo episodes | demo transitions | expert success | env steps | held-out success "
              "| SPL (L8) | train wall s |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -217,10 +238,13 @@ def merge_results(args, argv=None):
     first = runs[0]["args"]
     for f, r in zip(args.from_json[1:], runs[1:]):
         diff = [k for k in keys if r["args"].get(k) != first.get(k)]
+        if bool(r["args"].get("no_safe_rule")) != bool(first.get("no_safe_rule")):  # absent in older files: off
+            diff.append("no_safe_rule")
         if diff:
             raise SystemExit(f"{f}: not the setting of {args.from_json[0]} ({', '.join(diff)} differ)")
     for k in (*keys, "bc_updates"):  # the runs' setting; --target and --name are this command's
         setattr(args, k, first.get(k, getattr(args, k)))
+    args.no_safe_rule = bool(first.get("no_safe_rule"))
     seen, rows = set(), []
     order = {"nnql (scratch)": 0, "bc": 1, "nnql + demos": 2}
     for r in sorted((r for run in runs for r in run["rows"]),

@@ -206,3 +206,31 @@ def test_demos_cli_thermal(tmp_path):
                           "--checkpoint", str(tmp_path / "nowhere")], cwd=ROOT, capture_output=True, text=True,
                          env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
     assert bad.returncode == 2 and "no checkpoint folder" in bad.stderr
+
+
+def test_benchmark_no_safe_rule_reaches_the_evaluated_policy(monkeypatch):
+    """``benchmarks/demonstrations.py --no-safe-rule``: the configs it trains and evaluates every learner with
+    (NNQL, BC) have the safe-state rule (and, guided, the shield) off, so the held-out policy is the network's
+    greedy action in SS too; without the flag the goal-seeking rule replaces it there."""
+    monkeypatch.syspath_prepend(str(ROOT))  # the scripts are modules of the repository's benchmarks package
+    from benchmarks.demonstrations import learner_configs, parse_args
+
+    for flag in ([], ["--no-safe-rule"]):
+        for obs in ("reactive", "guided"):
+            for kind, cfg in zip(("nnql", "bc"), learner_configs(parse_args(["--env", SCENE, "--obs", obs, *flag]))):
+                lrn = make_learner(kind, cfg)
+                assert bool(lrn.env_params.safe_rule) != bool(flag), (kind, obs, flag)
+                if obs == "guided":
+                    assert (lrn.env.shield is None) == bool(flag), (kind, flag)
+        nnql_cfg, _ = learner_configs(parse_args(["--env", "thesis-250", "--n-envs", "32", *flag]))  # open: starts in SS
+        lrn = make_learner("nnql", nnql_cfg)
+        rs = lrn.init(jax.random.PRNGKey(0))
+        act = np.asarray(jax.jit(lambda p, o, s: lrn.policy(p)(o, s))(rs.params, rs.obs, rs.env_state))
+        greedy = np.asarray(jnp.argmax(lrn.q_values(rs.params, rs.obs), axis=-1))
+        in_ss = np.asarray(rs.env_state.prop) == SS
+        assert in_ss.any() and np.array_equal(act[~in_ss], greedy[~in_ss])
+        if flag:
+            assert np.array_equal(act, greedy)  # the network alone
+        else:
+            rule = np.asarray(jax.vmap(lrn.env.safe_action)(rs.env_state))
+            assert np.array_equal(act[in_ss], rule[in_ss]) and not np.array_equal(act, greedy)
