@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue16j issue17g (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue16j issue16k issue17g (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -195,6 +195,15 @@ for s in "${steps[@]}"; do
       echo "=== python train.py wall s (process, with imports and compile): $((SECONDS - start))"
       cp "$R16"/generalist/metrics.jsonl benchmarks/results/issue16j_train_metrics_gpu.jsonl 2>/dev/null
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16j.tar" benchmarks/results/*issue16j* 2>/dev/null; fi ;;
+    issue16k)  # the shortest call (~340 s): issue 16's missing 1,000-map rows and issue 17's filter throughput
+      CK=${CKPT16:-ckpt/default_halls}
+      run 230 python3 -m benchmarks.generalization --run "$CK" --methods learner belief_planner --maps 1000 \
+        --families rooms-250 serpentine-250 --name generalization_issue16k_250m_1000maps
+      run 60 python3 -m benchmarks.generalization --methods belief_planner --maps 1000 --families clutter-250 \
+        --name generalization_issue16k_clutter250_planner_1000maps
+      run 50 python3 -m benchmarks.localization --env maze-small --rules --throughput-robots 1024 --particles 1024 \
+        --filters rays field --name localization_throughput_issue16k_1024x1024
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16k.tar" benchmarks/results/*issue16k* 2>/dev/null; fi ;;
     *) echo "unknown step $s" ;;
   esac
 done
