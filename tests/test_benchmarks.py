@@ -18,6 +18,7 @@ SCRIPTS = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem no
 SMOKE = {
     "family_stats": ["--quick"],
     "generalization": ["--quick", "--methods", "belief_planner", "thermal"],
+    "budget_sweep": ["--quick", "--learners", "nnql", "pso_tune:n_particles=2"],
     "optimal_check": ["--quick"],
     "large_scene": ["--quick", "--modes", "opaque", "--no-save"],
     "ablations": ["--env", "small", "--only", "baseline", "--seeds", "2", "--n-envs", "8", "--num-updates", "10",
