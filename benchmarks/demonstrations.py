@@ -24,7 +24,8 @@ Budget sweep (the issue's "env steps to reach 95%"): several ``--nnql-updates`` 
 schedules span the run, so a short run is not the prefix of a long one), all scored on the same
 held-out maps; the table then ends with "env steps to 95% held-out success" per method (the smallest
 budget whose success is >= 95%, or "> the largest budget") and the ratio seeded / scratch (a bound
-where scratch never gets there). Env steps are the learner's own (robots x updates); the recorded
+where scratch never gets there), and a figure of success against env steps is written beside the table
+(``<name>_<tag>.png``; ``--from-json`` draws it for merged runs). Env steps are the learner's own (robots x updates); the recorded
 demonstration transitions are listed beside them, not added. BC does not depend on the budget
 (trained once per episode count; ``--no-bc`` skips it):
 
@@ -187,7 +188,8 @@ def main(argv=None):
                 "notes": [f"Total wall time {time.time() - t_start:.0f} s (compile included)."]}
         if steps is not None:
             meta["steps_to_target"] = steps
-        paths = common.save_results(args.name, rows, meta, table)
+        paths = list(common.save_results(args.name, rows, meta, table))
+        paths += budget_figure(rows, args, paths[-1])
     common.print_table(table, paths)
 
 
@@ -270,8 +272,31 @@ def merge_results(args, argv=None):
                             "describes the merge's time, the runs' own are in their files."]}
         if steps is not None:
             meta["steps_to_target"] = steps
-        paths = common.save_results(args.name, rows, meta, table)
+        paths = list(common.save_results(args.name, rows, meta, table))
+        paths += budget_figure(rows, args, paths[-1])
     common.print_table(table, paths)
+
+
+def budget_figure(rows: list[dict], args, md_path: str) -> list[str]:
+    """The sweep's figure beside its table (``<name>_<tag>.png``): held-out success against the
+    learner's env steps (log scale), one line per NNQL method (scratch; seeded per demonstrator and
+    episode count). Nothing for a single budget (the table says it all)."""
+    from jaxnav import viewer
+
+    budgets = sorted({r["env_steps"] for r in rows if r["env_steps"] > 0})
+    if len(budgets) < 2:
+        return []
+    series: dict[str, list] = {}
+    for r in rows:
+        if r["env_steps"] > 0:
+            name = r["method"] if r["demo_episodes"] == 0 else f"{r['method']}: {r['demo_episodes']} {r['demonstrator']} episodes"
+            series.setdefault(name, [np.nan] * len(budgets))[budgets.index(r["env_steps"])] = 100 * r["heldout_success"]
+    rule = ", no safe-state rule" if getattr(args, "no_safe_rule", False) else ""
+    path = str(Path(md_path).with_suffix(".png"))
+    viewer.plot_curves_png(path, np.log10(budgets), series, "env steps (log10; the learner's own)",
+                           "held-out success (%)",
+                           title=f"demonstrations or not: {args.env}, {args.obs}{rule}, {args.n_maps} maps")
+    return [path]
 
 
 def steps_to_target(rows: list[dict], target: float = 0.95) -> list[dict]:

@@ -102,3 +102,22 @@ def test_demonstrations_steps_to_target(monkeypatch):
     assert s["nnql + demos"]["stays_bound"] == "<" and s["nnql + demos"]["stays_ratio"] == 4000 / 16000
     text = "\n".join(steps_table(list(s.values()), 0.95, 4, "small"))
     assert "> 16,000" in text and "< 0.250" in text
+
+
+def test_demonstrations_budget_figure(tmp_path, monkeypatch):
+    """The budget sweep's figure: a PNG beside the table for two or more budgets, none for one."""
+    from argparse import Namespace
+
+    monkeypatch.syspath_prepend(str(ROOT))
+    from benchmarks.demonstrations import budget_figure
+
+    def row(method, n_ep, steps, success):
+        return {"method": method, "demonstrator": "vi" if n_ep else "-", "demo_episodes": n_ep, "env_steps": steps,
+                "heldout_success": success}
+
+    rows = [row("nnql (scratch)", 0, 1000, 0.2), row("nnql (scratch)", 0, 4000, 0.9), row("bc", 200, 0, 0.3),
+            row("nnql + demos", 200, 1000, 0.5), row("nnql + demos", 200, 4000, 0.8)]
+    args = Namespace(env="rooms", obs="guided", n_maps=4, no_safe_rule=True)
+    paths = budget_figure(rows, args, str(tmp_path / "sweep_cpu.md"))
+    assert paths == [str(tmp_path / "sweep_cpu.png")] and (tmp_path / "sweep_cpu.png").stat().st_size > 1000
+    assert budget_figure(rows[:1], args, str(tmp_path / "one_cpu.md")) == []
