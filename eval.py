@@ -215,9 +215,6 @@ def _main(argv=None) -> int:
     if not (math.isfinite(args.animate_fps) and args.animate_fps > 0):
         return fail(f"--animate-fps={args.animate_fps}: allowed values are numbers > 0")
 
-    import jax
-
-    from jaxnav import evaluation, viewer
     from jaxnav.run import checkpoint, files, trainer
 
     checkpoint.quiet()
@@ -330,8 +327,8 @@ def _evaluate(args, learners: dict, names: list, net, algo_name: str, step, meta
         report["envs"][e] = rows
         if k == 0:
             report.update(rows)  # the first env's rows also stay at the top level, as before --env
-    label = (f"{run_dir.resolve().name}, {algo_name} step {step}" if args.planner is None  # every figure's title
-             else f"navigator {algo_name}")  # names the run, step and family
+    # Every figure's title names the run and step (or the navigator) and the family.
+    label = f"{run_dir.resolve().name}, {algo_name} step {step}" if args.planner is None else f"navigator {algo_name}"
     try:
         files.write_json(out_dir / "eval.json", report)
         fig_files = [draw_fig5_2(out_dir, e, lrn, params, first, algo_name, net, args, k == 0, label)

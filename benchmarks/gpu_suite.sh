@@ -178,32 +178,25 @@ for s in "${steps[@]}"; do
         --repeats 3 --jaxnav-profiles thesis-250 small --no-jaxmarl-step --name peers_issue22
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17g.tar" benchmarks/results/*issue17g* \
         benchmarks/results/*peers_issue22* 2>/dev/null; fi ;;
-    issue16j)  # the one call when the device is scarce (~520 s): issue 16's missing 1,000-map rows (the learner
-      # and the belief planner on rooms-250 and serpentine-250, the planner on clutter-250; the checkpoint in
-      # ckpt/default_halls), the guided step at larger N, the default run timed; issue 17's filter throughput
+    issue16j|issue16k)  # issue16k, the shortest call (~340 s): issue 16's missing 1,000-map rows (the learner and the
+      # belief planner on rooms-250 and serpentine-250, the planner on clutter-250; the checkpoint in ckpt/default_halls)
+      # and issue 17's filter throughput; issue16j (~520 s) adds the guided step at larger N and the default run timed
       CK=${CKPT16:-ckpt/default_halls}
       run 230 python3 -m benchmarks.generalization --run "$CK" --methods learner belief_planner --maps 1000 \
-        --families rooms-250 serpentine-250 --name generalization_issue16j_250m_1000maps
+        --families rooms-250 serpentine-250 --name "generalization_${s}_250m_1000maps"
       run 60 python3 -m benchmarks.generalization --methods belief_planner --maps 1000 --families clutter-250 \
-        --name generalization_issue16j_clutter250_planner_1000maps
+        --name "generalization_${s}_clutter250_planner_1000maps"
       run 50 python3 -m benchmarks.localization --env maze-small --rules --throughput-robots 1024 --particles 1024 \
-        --filters rays field --name localization_throughput_issue16j_1024x1024
-      run 60 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes --wrap guided \
-        --n-envs 65536 --steps 20 --repeats 2 --map-pool 4096 --name env_throughput_issue16j_guided
-      R16=${RUNS16:-/tmp/runs16j}; start=$SECONDS
-      run 120 python3 train.py --runs-dir "$R16" --run-name generalist --overwrite --no-progress
-      echo "=== python train.py wall s (process, with imports and compile): $((SECONDS - start))"
-      cp "$R16"/generalist/metrics.jsonl benchmarks/results/issue16j_train_metrics_gpu.jsonl 2>/dev/null
-      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16j.tar" benchmarks/results/*issue16j* 2>/dev/null; fi ;;
-    issue16k)  # the shortest call (~340 s): issue 16's missing 1,000-map rows and issue 17's filter throughput
-      CK=${CKPT16:-ckpt/default_halls}
-      run 230 python3 -m benchmarks.generalization --run "$CK" --methods learner belief_planner --maps 1000 \
-        --families rooms-250 serpentine-250 --name generalization_issue16k_250m_1000maps
-      run 60 python3 -m benchmarks.generalization --methods belief_planner --maps 1000 --families clutter-250 \
-        --name generalization_issue16k_clutter250_planner_1000maps
-      run 50 python3 -m benchmarks.localization --env maze-small --rules --throughput-robots 1024 --particles 1024 \
-        --filters rays field --name localization_throughput_issue16k_1024x1024
-      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16k.tar" benchmarks/results/*issue16k* 2>/dev/null; fi ;;
+        --filters rays field --name "localization_throughput_${s}_1024x1024"
+      if [ "$s" = issue16j ]; then
+        run 60 python3 -m benchmarks.env_throughput --profile thesis-250 --raycast boxes --wrap guided \
+          --n-envs 65536 --steps 20 --repeats 2 --map-pool 4096 --name env_throughput_issue16j_guided
+        R16=${RUNS16:-/tmp/runs16j}; start=$SECONDS
+        run 120 python3 train.py --runs-dir "$R16" --run-name generalist --overwrite --no-progress
+        echo "=== python train.py wall s (process, with imports and compile): $((SECONDS - start))"
+        cp "$R16"/generalist/metrics.jsonl benchmarks/results/issue16j_train_metrics_gpu.jsonl 2>/dev/null
+      fi
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_$s.tar" benchmarks/results/*"$s"* 2>/dev/null; fi ;;
     *) echo "unknown step $s" ;;
   esac
 done

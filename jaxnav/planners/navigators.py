@@ -15,12 +15,6 @@ from __future__ import annotations
 from typing import Callable
 
 NAVIGATORS = ("belief_planner", "known_map_planner", "value_iteration", "thermal")
-DESCRIPTIONS = {
-    "belief_planner": "belief_planner (its own belief map's route)",
-    "known_map_planner": "known_map_planner (the true map's route)",
-    "value_iteration": "value_iteration (sees the map)",
-    "thermal": "thermal (IR wall follower)",
-}
 
 
 def make(name: str, env, params) -> tuple[object, Callable]:
