@@ -36,9 +36,13 @@ class Args:
 
     run: Optional[Path] = None
     """run folder written by train.py (positional)"""
-    planner: Optional[Literal["belief_planner", "known_map_planner", "value_iteration", "thermal"]] = None
+    planner: Optional[Literal["belief_planner", "known_map_planner", "value_iteration", "thermal", "pf_mode", "pf_qmdp",
+                              "pf_greedy"]] = None
     """evaluate a non-learning navigator instead of a checkpoint (no run folder; give --env): the
-    planners the learners are measured against (jaxnav.planners.navigators); output in runs/planner_NAME/eval"""
+    planners the learners are measured against (jaxnav.planners.navigators); output in runs/planner_NAME/eval.
+    pf_mode / pf_qmdp / pf_greedy: the known map and an unknown pose (give --localize uniform or known):
+    a particle filter and the VI cost-to-go, acting on the estimate (exploring until localized), on
+    QMDP over the particles, or on the estimate from the first step"""
     checkpoint: Optional[Path] = None
     """checkpoint folder (default RUN/checkpoints); the run config is read from its parent"""
     step: Optional[int] = None
@@ -74,13 +78,15 @@ class Args:
     localize: Literal["none", "uniform", "known"] = "none"
     """the pose the policy sees (issue 17; thesis §4.2.2): 'none' the true one; 'uniform' an unknown
     start: Monte Carlo localization from a uniform prior over the known map, V/I and the safe-state
-    rule from its estimate; 'known' the same filter started at the true pose (reactive learners)"""
-    particles: int = 256
-    """with --localize: particles per robot"""
+    rule from its estimate; 'known' the same filter started at the true pose (reactive learners; with
+    --planner pf_*: that navigator's filter)"""
+    particles: Optional[int] = None
+    """with --localize: particles per robot (default 256 for learners, 4096 for --planner pf_*)"""
     kidnap_at: Optional[int] = None
     """with --localize: carry every robot to a random free pose at this step of its episode, unknown to its filter"""
-    p_kidnap: float = 0.0
-    """with --localize: the filter's kidnap term (LocalizationConfig.p_kidnap; 0.01 lets it find a kidnapped robot)"""
+    p_kidnap: Optional[float] = None
+    """with --localize: the filter's kidnap term (LocalizationConfig.p_kidnap; 0.01 lets it find a kidnapped
+    robot); default 0 for learners, 0.05 for --planner pf_* (its poses drawn by the readings)"""
 
 
 MAX_ANIMATE = 8  # episodes side by side in one animation
@@ -123,6 +129,14 @@ def learner_on(algo_name: str, config: dict, env_name: str, trained):
     return algo
 
 
+def localize_settings(args) -> dict:
+    """``--localize``'s filter settings with their defaults filled in (a learner's ``LocalizedEnv``:
+    256 particles, no kidnap term; a ``--planner pf_*``: 4,096 particles, p_kidnap 0.05)."""
+    nav = args.planner is not None
+    return {"prior": args.localize, "particles": args.particles or (4096 if nav else 256), "kidnap_at": args.kidnap_at,
+            "p_kidnap": args.p_kidnap if args.p_kidnap is not None else (0.05 if nav else 0.0)}
+
+
 def localized(lrn, args):
     """The learner on its env wrapped in ``localization.LocalizedEnv`` (``--localize``): the pose it
     acts on comes from a particle filter; refused for observations other than eq. 5.13's 20 values."""
@@ -132,9 +146,10 @@ def localized(lrn, args):
     if obs != "reactive" or backend != "raycast":
         raise ValueError(f"--localize={args.localize!r}: allowed for runs with the reactive observation on the raycast "
                          f"backend (this run: obs={obs!r}, backend={backend!r})")
-    cfg = LocalizationConfig(n_headings=36, sensor_model="rays", p_kidnap=args.p_kidnap)
-    env = LocalizedEnv(lrn.env, lrn.env_params, cfg, particles=args.particles, prior=args.localize,
-                       kidnap_at=args.kidnap_at)
+    opt = localize_settings(args)
+    cfg = LocalizationConfig(n_headings=36, sensor_model="rays", p_kidnap=opt["p_kidnap"])
+    env = LocalizedEnv(lrn.env, lrn.env_params, cfg, particles=opt["particles"], prior=opt["prior"],
+                       kidnap_at=opt["kidnap_at"])
     return type(lrn)(lrn.config, env, lrn.env_params)
 
 
@@ -197,7 +212,15 @@ def _main(argv=None) -> int:
             return fail(f"--planner={args.planner!r} evaluates a navigator without a checkpoint: give it or a run folder, not both")
         if not args.env:
             return fail(f"--planner={args.planner!r}: give the env(s) to evaluate on with --env (a profile, scene:PATH or 'all')")
-        for flag, bad in (("--localize", args.localize != "none"), ("--fig-runs", args.fig_runs != 0),
+        from jaxnav.planners.navigators import POSE_BELIEF
+
+        if args.planner in POSE_BELIEF and args.localize == "none":
+            return fail(f"--planner={args.planner!r} acts on a pose belief: give --localize uniform (an unknown start) "
+                        f"or --localize known (tracking from the true start)")
+        if args.planner not in POSE_BELIEF and args.localize != "none":
+            return fail(f"--localize: allowed only with a checkpoint or --planner "
+                        f"{' / '.join(POSE_BELIEF)} ({args.planner!r} reads the true pose)")
+        for flag, bad in (("--fig-runs", args.fig_runs != 0),
                           ("--step", args.step is not None), ("--fallback", args.fallback)):
             if bad:
                 return fail(f"{flag}: allowed only with a checkpoint (the navigators are deterministic and not trained)")
@@ -221,7 +244,8 @@ def _main(argv=None) -> int:
     if args.planner is not None:
         try:
             names = env_names(args.env, "")
-            learners = {e: PlannerRun(args.planner, e) for e in names}
+            opts = localize_settings(args) if args.localize != "none" else {}
+            learners = {e: PlannerRun(args.planner, e, **opts) for e in names}
         except (ValueError, TypeError, OSError) as e:
             return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
         run_dir = Path("runs") / f"planner_{args.planner}"
@@ -264,12 +288,12 @@ class PlannerRun:
     """A navigator of ``jaxnav.planners.navigators`` on env ``env_name`` in a learner's shape (``env``,
     ``env_params``, ``policy(net)``) for the evaluation loop; it has no network."""
 
-    def __init__(self, planner: str, env_name: str):
+    def __init__(self, planner: str, env_name: str, **options):
         import jaxnav
         from jaxnav.planners import navigators
 
         env, self.env_params = jaxnav.make(env_name)
-        self.env, self._policy = navigators.make(planner, env, self.env_params)
+        self.env, self._policy = navigators.make(planner, env, self.env_params, **options)
 
     def policy(self, net=None):
         return self._policy
@@ -301,8 +325,7 @@ def _evaluate(args, learners: dict, names: list, net, algo_name: str, step, meta
     if args.planner is not None:
         report["planner"] = args.planner
     if args.localize != "none":
-        report["localize"] = {"prior": args.localize, "particles": args.particles, "kidnap_at": args.kidnap_at,
-                              "p_kidnap": args.p_kidnap}
+        report["localize"] = localize_settings(args)
     figures = []
     for k, e in enumerate(names):
         lrn = learners[e]
@@ -462,6 +485,12 @@ def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
         head = [f"# Evaluation of {r['algo']} (trained on {r['env']}), checkpoint step {r['step']}", "",
                 f"Checkpoint: `{r['checkpoint']}` ({r['env_steps']} env steps). Held-out seed {r['heldout_seed']}, "
                 f"{r['n_maps']} maps per env, drawn apart from the training maps. Device: {r['device']}.", ""]
+    if r.get("localize"):
+        lz = r["localize"]
+        head += [f"The pose is not known (issue 17): Monte Carlo localization, prior `{lz['prior']}`, {lz['particles']:,} "
+                 f"particles per robot, kidnap term p = {lz['p_kidnap']}"
+                 + (f", every robot carried to a random free pose at step {lz['kidnap_at']}" if lz.get("kidnap_at") is not None
+                    else "") + ".", ""]
     lines = head + [
              "| env | scenario | success | collision | timeout | SPL | SPL vs L8 | path length (m) | L* (m) | L8 (m) "
              "| steps | energy |",

@@ -1,0 +1,159 @@
+"""Navigating a known map from an unknown pose: the acting rules of issue 17 (b) on Monte Carlo
+localization, as an env wrapper for ``eval.py --planner pf_mode|pf_qmdp|pf_greedy --localize ...``
+(thesis §4.2.2 eq. 4.19-4.25, §4.4.2; SPEC §8: measured on the same held-out maps as the planners
+with the true pose).
+
+The map is known, the pose is not. Each robot carries a particle belief of its pose
+(``localization.Localizer``: the likelihood-field sensor model, the env's motion model with a little
+filter-side noise, the kidnap term carried by poses drawn by the readings, tempering to a minimum
+ESS: the filter of ``benchmarks.localization --full-size``); at the episode start it is the uniform
+prior over free space corrected by the first readings (``Localizer.global_particles``, a pool of
+``pool`` × particles poses), or all particles at the true start (``prior="known"``: tracking). The
+value-iteration cost-to-go of the known map (``vi_planner.VIPlanner``, one per leg) and the filter's
+model are computed once at the episode start and ride in the state. The action is
+``qmdp.particle_action``: Q of the estimate's pose (``"mode"``, the most-likely-state rule) or the
+expected Q over a sample of particles (``"qmdp"``), shielded by the readings, exploring while the
+belief is not localized (``"greedy"``: the mode rule from the first step, no exploring).
+
+Episodes do not auto-reset: a robot whose episode ended stays frozen (its filter too), which is
+what ``evaluation.rollout`` counts (each robot's first episode); the belief is not rebuilt every
+step for an auto-reset that nobody reads.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxnav import world
+from jaxnav.checks import fail_unless
+from jaxnav.env import EnvWrapper
+from jaxnav.localization import LocalizationConfig, Localizer, Particles, PoseModel, _no_discs, particle_estimate
+from jaxnav.planners.qmdp import QMDPConfig, explore_action, particle_action
+from jaxnav.planners.vi_planner import VIPlanner
+from jaxnav.types import EnvParams, EnvStateView, tree_select
+
+RULES = ("mode", "qmdp", "greedy")
+PRIORS = ("uniform", "known")
+
+
+@struct.dataclass
+class PFNavState(EnvStateView):
+    """The env state, the pose belief, and what the episode start computed for it."""
+
+    env: Any
+    parts: Particles
+    v: jax.Array  # float32 [legs, H, W]: VI cost-to-go of the known map (leg 0: to the goal, 1: back)
+    model: PoseModel  # the filter's view of the map (likelihood field)
+    finished: jax.Array  # bool []: the episode has ended (the robot and its filter are frozen)
+    kid_pos: jax.Array  # float32 [2]: where a kidnapping carries the robot
+    kid_theta: jax.Array  # float32 []
+
+
+def filter_config(particles: int, p_kidnap: float = 0.05) -> LocalizationConfig:
+    """The particle filter of the navigators (``benchmarks.localization --full-size``'s defaults):
+    36 headings, the likelihood field with σ = 1 m, the kidnap term ``p_kidnap`` (0.005 once
+    localized) carried by min(4,096, particles / 4) poses drawn by the readings each step, tempering
+    to an ESS >= 0.1 × particles."""
+    return LocalizationConfig(n_headings=36, sensor_model="field", sigma_min=1.0, p_kidnap=float(p_kidnap),
+                              min_ess=0.1, inject_pool=max(1, min(4096, particles // 4)) if p_kidnap > 0 else 0,
+                              p_kidnap_localized=0.005 if p_kidnap > 0 else None)
+
+
+class PFNavEnv(EnvWrapper):
+    """``env`` with a particle belief of the robot's pose in the state (module docstring).
+
+    ``particles``: per robot; ``prior``: ``"uniform"`` (unknown start) or ``"known"``; ``pool``: the
+    uniform prior's candidates per particle (memory: pool × particles poses a robot at the start);
+    ``kidnap_at``: at that step the robot is carried to a random free pose (clearance >= 0.5 m,
+    heading uniform) that the filter is not told; ``p_kidnap``: the filter's kidnap term;
+    ``heading_noise`` (rad) / ``step_noise`` (fraction): the filter's motion noise (the env's own
+    motion may be noise-free; particles moved without noise never spread again after resampling).
+    """
+
+    def __init__(self, env, params: EnvParams, particles: int = 4096, prior: str = "uniform", pool: int = 16,
+                 kidnap_at: int | None = None, p_kidnap: float = 0.05, heading_noise: float = 0.02,
+                 step_noise: float = 0.05):
+        fail_unless(isinstance(particles, int) and particles >= 2, f"particles={particles!r}: allowed values are integers >= 2")
+        fail_unless(prior in PRIORS, f"prior={prior!r}: allowed values are {', '.join(map(repr, PRIORS))}")
+        fail_unless(isinstance(pool, int) and pool >= 1, f"pool={pool!r}: allowed values are integers >= 1")
+        fail_unless(kidnap_at is None or (isinstance(kidnap_at, int) and 0 <= kidnap_at < params.max_steps),
+                    f"kidnap_at={kidnap_at!r}: allowed values are None or 0 .. max_steps - 1 = {params.max_steps - 1}")
+        fail_unless(0.0 <= p_kidnap < 1.0, f"p_kidnap={p_kidnap!r}: allowed values are [0, 1)")
+        fail_unless(params.num_rays == 9, f"num_rays={params.num_rays}: the acting rules' shield reads the thesis's 9 rays")
+        self.env, self.n_particles, self.prior, self.pool, self.kidnap_at = env, particles, prior, pool, kidnap_at
+        fp = params.replace(heading_noise=float(heading_noise), step_noise=float(step_noise))
+        self.loc = Localizer(fp, filter_config(particles, p_kidnap).validate())
+
+    def _z(self, obs: jax.Array, params: EnvParams) -> jax.Array:
+        return obs[:params.num_rays] * params.max_range
+
+    def reset(self, key: jax.Array, params: EnvParams | None = None):
+        params = self.default_params if params is None else params
+        k_env, k_pf, k_kid = jax.random.split(key, 3)
+        obs, es = self.env.reset(k_env, params)
+        v = VIPlanner(self.env, params).plan_one(es.map)
+        model = self.loc.model(es.map, histogram=False)
+        n = self.n_particles
+        if self.prior == "known":
+            parts = Particles(pos=jnp.broadcast_to(es.pos, (n, 2)).astype(jnp.float32),
+                              theta=jnp.broadcast_to(es.theta, (n,)).astype(jnp.float32),
+                              weight=jnp.full((n,), 1.0 / n, jnp.float32))
+        else:
+            parts = self.loc.global_particles(k_pf, model, self._z(obs, params), n, self.pool)
+        kp, kt = self.loc.uniform_poses(k_kid, model.free, 16)
+        clear = jax.vmap(lambda q: world.clearance(q, es.map, _no_discs(), params))(kp)
+        j = jnp.argmax(clear >= 0.5)
+        return obs, PFNavState(env=es, parts=parts, v=v, model=model, finished=jnp.bool_(False), kid_pos=kp[j],
+                               kid_theta=kt[j])
+
+    def step(self, key: jax.Array, state: PFNavState, action: jax.Array, params: EnvParams | None = None):
+        """The env's step without auto-reset (the robot carried off first at ``kidnap_at``), then the
+        filter's update from the action and the new readings; a finished robot stays as it was."""
+        params = self.default_params if params is None else params
+        k_env, k_pf = jax.random.split(key)
+        es = state.env
+        if self.kidnap_at is not None:
+            kid = es.time == self.kidnap_at
+            es = es.replace(pos=jnp.where(kid, state.kid_pos, es.pos), theta=jnp.where(kid, state.kid_theta, es.theta))
+        obs, es2, reward, term, trunc, info = self.env.step_env(k_env, es, action, params)
+        parts = self.loc.pf_step(k_pf, state.model, state.parts, action, self._z(obs, params))
+        moved = {"env": es2, "parts": parts, "finished": state.finished | term | trunc}
+        kept = {"env": state.env, "parts": state.parts, "finished": state.finished}
+        state = state.replace(**tree_select(state.finished, kept, moved))
+        est, _ = particle_estimate(state.parts, state.v.shape[1:], float(params.resolution))
+        info = dict(info, final_observation=obs, final_pos=state.env.pos, final_theta=state.env.theta,
+                    est_error=jnp.linalg.norm(est - state.env.pos))
+        return obs, state, reward, term, trunc, info
+
+
+def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: int = 256, agree_tol: float | None = 0.5,
+                agree_rays: int = 7):
+    """``policy(obs [N, ...], state [N]) -> actions [N]``: ``qmdp.particle_action`` on each robot's
+    belief with the cost-to-go of its current leg (rules in the module docstring).
+
+    ``agree_tol`` (m; None: off): the readings must agree with the estimate before the robot acts
+    on it: at least ``agree_rays`` of the 9 readings within ``agree_tol`` of the exact noise-free
+    readings from the estimated pose on the known map (``Localizer.expected_readings``), else the
+    robot explores (``qmdp.explore_action``, shielded by the readings) as when the belief is spread.
+    Without it a belief that converged on the wrong place (most of the weight within 2 m, the pose
+    tens of metres off: the likelihood field's σ of 1 m forgives near misses) drives the plan of
+    another place, and every collision of the uniform-prior runs on rooms happened so."""
+    fail_unless(rule in RULES, f"rule={rule!r}: allowed values are {', '.join(map(repr, RULES))}")
+    fail_unless(agree_tol is None or agree_tol > 0, f"agree_tol={agree_tol!r}: allowed values are None or > 0")
+    cfg = QMDPConfig(rule="qmdp" if rule == "qmdp" else "mode", explore_spread=1e9 if rule == "greedy" else 2.0)
+    res = float(params.resolution)
+
+    def one(o, s):
+        v = s.v[jnp.clip(s.leg, 0, s.v.shape[0] - 1)]
+        z = o[:params.num_rays] * params.max_range
+        a = particle_action(params, s.map, v, s.parts, z, cfg, samples)
+        if agree_tol is None:
+            return a
+        pos, theta = particle_estimate(s.parts, v.shape, res)
+        agree = jnp.sum(jnp.abs(env.loc.expected_readings(s.map, pos, theta) - z) <= agree_tol) >= agree_rays
+        return jnp.where(agree, a, explore_action(z, params, cfg, walls=True))
+
+    return jax.vmap(one)

@@ -1,0 +1,132 @@
+"""The known-map, unknown-pose navigators of ``jaxnav.planners.localized`` (issue 17 (b), (d)) and
+``eval.py --planner pf_mode --localize ...``.
+
+References: the env's own sensor at a pose (what a robot there reads) decides whether the readings
+agree with an estimate, counted in NumPy; ``qmdp.particle_action`` / ``qmdp.explore_action`` called
+directly give the action either way; the VI oracle with the true pose on the same held-out maps.
+"""
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import helpers
+import jaxnav
+from jaxnav import evaluation, sensors
+from jaxnav.localization import Particles
+from jaxnav.planners import localized, navigators
+from jaxnav.planners.qmdp import QMDPConfig, explore_action, particle_action
+
+ENV = "scene:scenes/tiny.txt"
+
+
+@pytest.fixture(scope="module")
+def nav():
+    env, params = jaxnav.make(ENV)
+    penv = localized.PFNavEnv(env, params, particles=64, prior="known")
+    reset = jax.jit(jax.vmap(penv.reset, in_axes=(0, None)), static_argnums=1)
+    return (env, params, penv, jax.jit(localized.make_policy(penv, params, "mode")),
+            jax.jit(jax.vmap(penv.step, in_axes=(0, 0, 0, None)), static_argnums=3), reset)
+
+
+def _at(st, pos, theta):
+    n = st.parts.pos.shape[-2]
+    return st.replace(parts=Particles(pos=jnp.broadcast_to(pos, (1, n, 2)).astype(jnp.float32),
+                                      theta=jnp.broadcast_to(theta, (1, n)).astype(jnp.float32),
+                                      weight=jnp.full((1, n), 1.0 / n, jnp.float32)))
+
+
+def test_acts_on_the_estimate_only_when_the_readings_agree(nav):
+    """All particles at the true pose: the action is ``particle_action``'s. All at another free
+    pose whose readings (the env's sensor there) differ on more than 2 of the 9 rays by > 0.5 m:
+    the robot explores (``explore_action``) instead of following the plan of the wrong place."""
+    env, params, penv, policy, _, reset = nav
+    obs, st = reset(evaluation.heldout_keys(0, 1), params)
+    z = obs[0, :9] * params.max_range
+    s0 = jax.tree.map(lambda a: a[0], st)
+    cfg = QMDPConfig(rule="mode")
+    plan = jax.jit(lambda m, v, parts, z: particle_action(params, m, v, parts, z, cfg))
+    act_plan = int(plan(s0.map, s0.v[0], s0.parts, z))
+    act_explore = int(jax.jit(lambda z: explore_action(z, params, cfg, walls=True))(z))
+    assert int(policy(obs, st)[0]) == act_plan
+
+    read = jax.jit(lambda p, t: sensors.sense(jax.random.PRNGKey(0), p, t, s0.map, s0.discs, params)[0][:9])
+    sense = lambda p, t: np.asarray(read(p, t))
+    np.testing.assert_allclose(sense(s0.pos, s0.theta), np.asarray(z), atol=1e-5)  # noise-free: the same readings
+    tried = 0
+    for goal_side in (s0.map.goal, (s0.map.goal + s0.pos) / 2):
+        for dth in (np.pi, np.pi / 2, -np.pi / 2):
+            p, t = jnp.asarray(goal_side, jnp.float32), s0.theta + dth
+            agree = int(np.sum(np.abs(sense(p, t) - np.asarray(z)) <= 0.5))
+            wrong = _at(st, p, t)
+            a_plan_wrong = int(plan(s0.map, s0.v[0], jax.tree.map(lambda a: a[0], wrong.parts), z))
+            want = a_plan_wrong if agree >= 7 else act_explore
+            assert int(policy(obs, wrong)[0]) == want, (goal_side, dth, agree)
+            tried += agree < 7
+    assert tried >= 3  # the wrong poses did exercise the explore branch
+
+
+def test_a_finished_episode_stays_frozen_and_round_trips_plan_both_legs(nav):
+    """No auto-reset: once ``finished``, a step changes neither the robot nor its particles. In
+    round-trip mode V has a leg to the goal and one back to the start: each 0 at its own target."""
+    env, params, penv, policy, step, reset = nav
+    keys = evaluation.heldout_keys(0, 2)
+    obs, st = reset(keys, params)
+    st = st.replace(finished=jnp.array([True, False]))
+    a = jnp.zeros((2,), jnp.int32)
+    _, st2, _, _, _, _ = step(keys, st, a, params)
+    for leaf0, leaf1 in zip(jax.tree.leaves((st.env, st.parts)), jax.tree.leaves((st2.env, st2.parts))):
+        np.testing.assert_array_equal(np.asarray(leaf0[0]), np.asarray(leaf1[0]))
+    assert float(jnp.linalg.norm(st2.env.pos[1] - st.env.pos[1])) > 0  # the other robot moved
+    _, s = jax.jit(penv.reset, static_argnums=1)(keys[0], params.replace(round_trip=True))
+    assert s.v.shape[0] == 2
+    for leg, target in ((0, s.map.goal), (1, s.map.start)):
+        r, c = (np.asarray(target)[::-1] / params.resolution).astype(int)
+        assert float(s.v[leg, r, c]) <= params.resolution and float(np.nanmin(np.where(np.isfinite(s.v[leg]), s.v[leg], np.nan))) == 0.0
+
+
+def test_reaches_goals_from_an_unknown_start_like_the_oracle():
+    """Uniform prior over a known maze (64 m, something to see everywhere): on 6 held-out maps the
+    navigator (1,024 particles, 400 steps) reaches at least 5 goals and never collides; the VI oracle
+    with the true pose reaches all 6. (Measured: 6 of 6; 512 particles: 5.)"""
+    env, params = jaxnav.make("maze")
+    params = params.replace(max_steps=400)
+    keys = evaluation.heldout_keys(0, 6)
+    penv, pol = navigators.make("pf_mode", env, params, particles=1024, prior="uniform")
+    res, _ = evaluation.evaluate_policy(penv, params, pol, keys, 6)
+    _, oracle = navigators.make("value_iteration", env, params)
+    ref, _ = evaluation.evaluate_policy(env, params, oracle, keys, 6)
+    assert ref["success"]["count"] == 6
+    assert res["collision"]["count"] == 0
+    assert res["success"]["count"] >= 5, res["success"]
+
+
+def test_eval_py_pf_planner(tmp_path, capsys, monkeypatch):
+    """``eval.py --planner pf_mode --localize known``: the report names the filter's settings; a
+    pose-belief navigator without --localize, --localize with a navigator that reads the true pose,
+    and the filter's options given to such a navigator are refused by name."""
+    from jaxnav.planners import navigators
+
+    ev = helpers.eval_module(monkeypatch)
+    out = tmp_path / "ev"
+    assert ev.main(["--planner", "pf_greedy", "--env", ENV, "--localize", "known", "--particles", "32", "--n-maps", "2",
+                    "--batch", "2", "--no-round-trip", "--out", str(out)]) == 0
+    report = json.loads((out / "eval.json").read_text())
+    assert report["planner"] == "pf_greedy"
+    assert report["localize"] == {"prior": "known", "particles": 32, "kidnap_at": None, "p_kidnap": 0.05}
+    assert "Monte Carlo localization, prior `known`, 32 particles" in (out / "report.md").read_text()
+    capsys.readouterr()
+    for argv, msg in [(["--planner", "pf_mode", "--env", ENV], "acts on a pose belief: give --localize uniform"),
+                      (["--planner", "value_iteration", "--env", ENV, "--localize", "uniform"],
+                       "--localize: allowed only with a checkpoint or --planner pf_mode")]:
+        assert ev.main(argv) == 2
+        assert msg in capsys.readouterr().err
+    env, params = jaxnav.make(ENV)
+    with pytest.raises(ValueError, match="reads the true pose"):
+        navigators.make("thermal", env, params, particles=8)
+    with pytest.raises(ValueError, match="prior='x': allowed values are 'uniform', 'known'"):
+        navigators.make("pf_mode", env, params, prior="x")
