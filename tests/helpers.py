@@ -229,3 +229,19 @@ def assert_trees_close(a, b, rtol=1e-6, atol=1e-6):
             np.testing.assert_allclose(x, y, rtol=rtol, atol=atol)
         else:
             np.testing.assert_array_equal(x, y)
+
+
+# --------------------------------------------------------------------------------------------
+# The drivers in process
+# --------------------------------------------------------------------------------------------
+def eval_module(monkeypatch):
+    """eval.py (repository root) as a module, for its main(argv) in process."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("eval_script", Path(__file__).resolve().parents[1] / "eval.py")
+    ev = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "eval_script", ev)  # its dataclasses look their module up
+    spec.loader.exec_module(ev)
+    return ev

@@ -219,6 +219,17 @@ def fold_fn(benv):
     return jax.jit(fold)
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _door_field(occupied, f):
+    """The planning grid (``occupied`` grown by the robot radius, unknown = free) at coarse factor ``f``:
+    distance field to cell (28, 16) // f (one compile per f; eager, every op compiles on its own)."""
+    from jaxnav import grid
+
+    trav = ~grid.inflate(occupied, 1)
+    node, east, north = grid.coarse_passability(jnp.pad(trav, 1), f)
+    return grid.coarse_distance(grid.coarse_open8(node, east, north), jnp.array([28 // f, 16 // f]), 4096)
+
+
 def test_door_cells_stay_free_looking_through_a_4m_door_from_any_side():
     from jaxnav import grid
 
@@ -234,11 +245,8 @@ def test_door_cells_stay_free_looking_through_a_4m_door_from_any_side():
         assert (L[door] < 0).all(), L[door]  # every door cell seen, and free
         assert (L[15:17, 10:14] > 0).sum() >= 4 and (L[15:17, 18:22] > 0).sum() >= 4  # the jambs are seen
         # The planning grid (grown by the robot radius, unknown = free) keeps the door open.
-        trav = ~grid.inflate(jnp.asarray(L > 0), 1)
         for f in (1, 2, 4):
-            node, east, north = grid.coarse_passability(jnp.pad(trav, 1), f)
-            open8 = grid.coarse_open8(node, east, north)
-            v = grid.coarse_distance(open8, jnp.array([28 // f, 16 // f]), 4096)
+            v = _door_field(jnp.asarray(L > 0), f)
             assert int(v[8 // f, 16 // f]) < grid.COARSE_CAP, (noise, f)  # below the wall -> above it
 
 

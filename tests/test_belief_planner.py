@@ -3,6 +3,7 @@ warm-started distance field against an exact replan, the waypoint, and the belie
 (jaxnav/planners/belief_planner.py) against the reactive navigator on hand-built traps."""
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -142,27 +143,32 @@ def test_waypoint_is_near_and_held(rolled):
     assert changes <= 0.6 * live.sum(), (changes, live.sum())  # hysteresis: not a new waypoint every step
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _coarse_field(g, f):
+    """(open8, distance field to cell (28, 4) // f) of the grid ``g`` grown by one cell, at coarse factor
+    ``f`` (one compile per f for all the maps below; eager, every op compiles on its own)."""
+    trav = ~grid.inflate(g, 1)
+    node, east, north = grid.coarse_passability(jnp.pad(trav, 1), f)
+    open8 = grid.coarse_open8(node, east, north)
+    return open8, grid.coarse_distance(open8, jnp.array([28 // f, 4 // f]), 4096)
+
+
 def test_coarse_passability_keeps_unaligned_doors_open_and_walls_closed():
     """A 4 m door whose opening straddles coarse blocks stays open; a wall straddling blocks stays closed."""
     for off in (0, 1, 2, 3):
         g = np.zeros((32, 32), bool)
         g[15:17, :] = True  # a 2-cell wall ...
         g[15:17, 9 + off:13 + off] = False  # ... with a 4 m door, shifted against the blocks
-        trav = ~grid.inflate(jnp.asarray(g), 1)
         for f in (1, 2, 4):
-            node, east, north = grid.coarse_passability(jnp.pad(trav, 1), f)
-            v = grid.coarse_distance(grid.coarse_open8(node, east, north), jnp.array([28 // f, 4 // f]), 4096)
+            _, v = _coarse_field(jnp.asarray(g), f)
             assert int(v[4 // f, 4 // f]) < grid.COARSE_CAP, (off, f)
     g = np.zeros((32, 32), bool)
     g[14:16, :] = True  # a closed wall; grown to rows 13-16 it straddles the 4-cell blocks 12-15 and 16-19
-    trav = ~grid.inflate(jnp.asarray(g), 1)
     for f in (1, 2, 4):
-        node, east, north = grid.coarse_passability(jnp.pad(trav, 1), f)
-        v = grid.coarse_distance(grid.coarse_open8(node, east, north), jnp.array([28 // f, 4 // f]), 4096)
+        open8, v = _coarse_field(jnp.asarray(g), f)
         assert int(v[4 // f, 4 // f]) == grid.COARSE_CAP, f
         # The octile warm start, relaxed long enough, reaches the exact field.
         v0 = grid.coarse_octile(v.shape, jnp.array([28 // f, 4 // f]))
-        open8 = grid.coarse_open8(node, east, north)
         w = jax.lax.fori_loop(0, 400, lambda _, x: grid.coarse_relax(x, open8, jnp.array([28 // f, 4 // f])), v0)
         reach = v < grid.COARSE_CAP
         np.testing.assert_array_equal(np.asarray(w)[np.asarray(reach)], np.asarray(v)[np.asarray(reach)])

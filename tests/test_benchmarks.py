@@ -3,11 +3,15 @@
 The figures themselves belong to the scripts' real runs (benchmarks/results/, never timed here);
 this only keeps a refactor from breaking a script nobody runs in CI, as a moved import once did.
 The scripts run as modules of the ``benchmarks`` package from the repository root
-(``python -m benchmarks.<script>``). peers.py needs the separate ``bench`` extra (JaxMARL, rejax):
-only its ``--help`` is checked.
+(``python -m benchmarks.<script>``; here in the pytest process through ``runpy``, as ``-m`` runs
+them, which saves an interpreter start and JAX import per script). peers.py needs the separate
+``bench`` extra (JaxMARL, rejax): only its ``--help`` is checked. Where a ``--quick`` preset compiles
+the same code at several sizes, SMOKE picks one or two (``--n-envs``).
 """
+import runpy
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -17,7 +21,7 @@ SCRIPTS = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem no
 
 SMOKE = {
     "family_stats": ["--quick"],
-    "generalization": ["--quick", "--methods", "belief_planner", "thermal"],
+    "generalization": ["--quick", "--methods", "belief_planner"],  # thermal: compare_ch6 (thermal_line), eval.py --planner
     "budget_sweep": ["--quick", "--learners", "nnql", "pso_tune:n_particles=2"],
     "optimal_check": ["--quick"],
     "large_scene": ["--quick", "--modes", "opaque", "--no-save"],
@@ -29,11 +33,11 @@ SMOKE = {
     "demonstrations": ["--env", "small", "--episodes", "0", "2", "--demonstrators", "vi", "--n-envs", "4",
                        "--nnql-updates", "5", "--bc-updates", "5", "--n-maps", "4", "--no-save"],
     "classical": ["--algos", "qlearning", "--env", "small", "--scale", "0.004", "--n-maps", "4", "--batch", "4",
-                  "--chunk", "5", "--no-save"],
+                  "--chunk", "4", "--no-save"],  # chunks = the map refreshes (every 4): one compile of run
     "train_throughput": ["--n-envs", "8", "--steps", "2", "--repeats", "1", "--no-env-only", "--no-save"],
-    "env_throughput": ["--quick", "--profile", "small", "--raycast", "boxes"],
+    "env_throughput": ["--quick", "--profile", "small", "--raycast", "boxes", "--n-envs", "1", "64"],  # not 1024 too
     "dp_throughput": ["--quick", "--profile", "small", "--planner-maps", "4", "--slip-batch", "1"],
-    "mjx_throughput": ["--quick"],
+    "mjx_throughput": ["--quick", "--n-envs", "4"],  # one N: one rollout compile per backend (quick: 4 16)
     "localization": ["--quick", "--rules", "qmdp", "--filters", "--kidnap-at", "5", "--p-kidnap", "0.01"],
     "step_profile": ["--quick"],
     "irl_agreement": ["--quick"],
@@ -69,11 +73,23 @@ def test_every_script_is_a_module_with_help():
 
 
 @pytest.mark.parametrize("script", sorted(SMOKE))
-def test_benchmark_runs(script):
-    proc = subprocess.run([sys.executable, "-m", f"benchmarks.{script}", *SMOKE[script]], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"{script}: exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    assert "|" in proc.stdout, f"{script} printed no table:\n{proc.stdout[-2000:]}"
+def test_benchmark_runs(script, monkeypatch, capsys):
+    """``python -m benchmarks.<script> SMOKE...`` in process: ``runpy`` runs the module as ``__main__``
+    the way ``-m`` does (its ``if __name__ == "__main__"`` block, ``sys.argv``), without the interpreter
+    start and JAX import a subprocess costs per script."""
+    monkeypatch.chdir(ROOT)
+    monkeypatch.syspath_prepend(str(ROOT))
+    monkeypatch.setattr(sys, "argv", [f"benchmarks/{script}.py", *SMOKE[script]])
+    code = 0
+    with warnings.catch_warnings():  # the module may be imported already (another test, another script)
+        warnings.filterwarnings("ignore", message=".*found in sys.modules after import of package", category=RuntimeWarning)
+        try:
+            runpy.run_module(f"benchmarks.{script}", run_name="__main__", alter_sys=True)
+        except SystemExit as e:
+            code = e.code
+    out, err = capsys.readouterr()
+    assert code in (0, None), f"{script}: exit {code}\n{out[-3000:]}\n{err[-3000:]}"
+    assert "|" in out, f"{script} printed no table:\n{out[-2000:]}"
 
 
 def test_demonstrations_steps_to_target(monkeypatch):

@@ -1,7 +1,5 @@
 """Demonstrations (issue 18): recording checked against a replay of the env, the file round trip and
 its errors, behaviour cloning and the demonstration-seeded NNQL loss against NumPy references."""
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -37,7 +35,7 @@ def test_recorded_steps_replay_through_the_env(vi_demos):
     d, _, env, params = vi_demos
     key = jax.random.fold_in(jax.random.PRNGKey(1), dm.DEMO_STREAM)
     k_maps, k_roll = jax.random.split(key)
-    obs, st = env.reset_batch(k_maps, 4, params)
+    obs, st = jax.jit(env.reset_batch, static_argnums=1)(k_maps, 4, params)  # (eager: op by op, ~20 s)
     ep = d.episode == 0
     acts = d.action[ep]
     n = obs.shape[0]
@@ -173,7 +171,7 @@ def test_demo_seeded_nnql_margin_loss_by_hand(vi_demos):
                      reward="sparse", progress_weight=0.1, demos=str(path), demo_ratio=1.0, demo_margin=0.1,
                      demo_margin_weight=0.5, hidden=4)
     lrn = make_learner("nnql", cfg)
-    rs = lrn.init(jax.random.PRNGKey(0))
+    rs = jax.jit(lrn.init)(jax.random.PRNGKey(0))  # (eager: op by op, ~3x the CPU time of one compile)
     k = jax.random.PRNGKey(5)
     loss = float(lrn._demo_loss_fn(rs, rs.buffer, k)(rs.params))
     d = lrn.demo_arrays()
@@ -193,19 +191,30 @@ def test_demo_seeded_nnql_margin_loss_by_hand(vi_demos):
     assert np.all(np.asarray(m["loss"]) > 0) and np.all(np.isfinite(np.asarray(m["loss"])))
 
 
-def test_demos_cli_thermal(tmp_path):
+def _demos_cli(monkeypatch, capsys, *args):
+    """``python -m jaxnav.demos ARGS`` in process: ``runpy`` runs ``jaxnav/demos/__main__.py`` as ``-m``
+    does (``sys.argv``, its ``sys.exit``); (exit status, stderr)."""
+    import runpy
+
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(sys, "argv", ["python -m jaxnav.demos", *map(str, args)])
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        runpy.run_module("jaxnav.demos", run_name="__main__", alter_sys=True)
+    return e.value.code, capsys.readouterr().err
+
+
+def test_demos_cli_thermal(tmp_path, monkeypatch, capsys):
     """``python -m jaxnav.demos`` writes a file with its config (the thermal follower, 2 episodes)."""
     out = tmp_path / "th.npz"
-    p = subprocess.run([sys.executable, "-m", "jaxnav.demos", "--out", str(out), "--demonstrator", "thermal",
-                        "--episodes", "2", "--profile", SCENE], cwd=ROOT, capture_output=True, text=True,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
-    assert p.returncode == 0, p.stderr
+    code, err = _demos_cli(monkeypatch, capsys, "--out", out, "--demonstrator", "thermal", "--episodes", "2",
+                           "--profile", SCENE)
+    assert code == 0, err
     d = dm.load(out)
     assert d.config["demonstrator"] == "thermal" and d.success.shape == (2,)
-    bad = subprocess.run([sys.executable, "-m", "jaxnav.demos", "--out", str(out), "--demonstrator", "checkpoint",
-                          "--checkpoint", str(tmp_path / "nowhere")], cwd=ROOT, capture_output=True, text=True,
-                         env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
-    assert bad.returncode == 2 and "no checkpoint folder" in bad.stderr
+    code, err = _demos_cli(monkeypatch, capsys, "--out", out, "--demonstrator", "checkpoint", "--checkpoint",
+                           tmp_path / "nowhere")
+    assert code == 2 and "no checkpoint folder" in err
 
 
 def test_benchmark_no_safe_rule_reaches_the_evaluated_policy(monkeypatch):
@@ -224,7 +233,7 @@ def test_benchmark_no_safe_rule_reaches_the_evaluated_policy(monkeypatch):
                     assert (lrn.env.shield is None) == bool(flag), (kind, flag)
         nnql_cfg, _ = learner_configs(parse_args(["--env", "thesis-250", "--n-envs", "32", *flag]))  # open: starts in SS
         lrn = make_learner("nnql", nnql_cfg)
-        rs = lrn.init(jax.random.PRNGKey(0))
+        rs = jax.jit(lrn.init)(jax.random.PRNGKey(0))
         act = np.asarray(jax.jit(lambda p, o, s: lrn.policy(p)(o, s))(rs.params, rs.obs, rs.env_state))
         greedy = np.asarray(jnp.argmax(lrn.q_values(rs.params, rs.obs), axis=-1))
         in_ss = np.asarray(rs.env_state.prop) == SS

@@ -212,7 +212,7 @@ def test_mixed_batch_splits_statically_and_padding_keeps_the_world_exact():
         np.testing.assert_array_equal(np.asarray(l1), np.asarray(l0))
 
 
-def test_train_py_defaults_are_the_guided_generalist_and_eval_py_applies_them(tmp_path):
+def test_train_py_defaults_are_the_guided_generalist_and_eval_py_applies_them(tmp_path, capsys, monkeypatch):
     """``python train.py`` (no preset) trains NNQL with the guided observation; the run's config
     carries it, so ``eval.py --env`` evaluates on the guided env of another profile."""
     import json
@@ -230,11 +230,14 @@ def test_train_py_defaults_are_the_guided_generalist_and_eval_py_applies_them(tm
     assert p.returncode == 0, p.stderr
     cfg = json.loads((tmp_path / "g" / "config.json").read_text())["config"]
     assert (cfg["obs"], cfg["shield"], cfg["bearing"], cfg["updates_per_step"]) == ("guided", True, True, 4)
-    p = subprocess.run([sys.executable, "eval.py", str(tmp_path / "g"), "--n-maps", "2", "--batch", "2",
-                        "--no-round-trip", "--env", "scene:scenes/tiny.txt", "--json", "--out", str(tmp_path / "ev")],
-                       cwd=root, env=env, capture_output=True, text=True, timeout=900)
-    assert p.returncode == 0, p.stderr
-    r = json.loads(p.stdout.strip().splitlines()[-1])["envs"]["scene:scenes/tiny.txt"]
+    monkeypatch.chdir(root)  # eval.py through its main() in process, as from the repository root
+    ev = helpers.eval_module(monkeypatch)
+    capsys.readouterr()
+    code = ev.main([str(tmp_path / "g"), "--n-maps", "2", "--batch", "2", "--no-round-trip", "--env",
+                    "scene:scenes/tiny.txt", "--json", "--out", str(tmp_path / "ev")])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    r = json.loads(out.strip().splitlines()[-1])["envs"]["scene:scenes/tiny.txt"]
     assert abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
 
 

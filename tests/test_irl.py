@@ -169,7 +169,7 @@ def test_irl_reward_env_pays_the_learned_reward(tmp_path):
     obs, st = jax.jit(wenv.reset)(jax.random.PRNGKey(0))
     phi, *_ = irl.map_features(st.env.map, params)
     np.testing.assert_array_equal(np.asarray(st.phi), np.asarray(phi))
-    _, es, r_env, *_ = env.step(jax.random.PRNGKey(1), st.env, jnp.int32(0), params)
+    _, es, r_env, *_ = jax.jit(env.step)(jax.random.PRNGKey(1), st.env, jnp.int32(0), params)
     _, st2, r, _, _, info = jax.jit(wenv.step)(jax.random.PRNGKey(1), st, jnp.int32(0))
     p0, p1 = np.asarray(st.env.pos), np.asarray(info["final_pos"])
     c = np.floor(p1[::-1] / params.resolution).astype(int)

@@ -470,7 +470,7 @@ def test_localized_env_tracks_the_pose_and_sees_a_kidnapping():
     kid = LocalizedEnv(env, params, loc_cfg, particles=64, prior="known", kidnap_at=3)
     key = jax.random.PRNGKey(4)
     obs, st = jax.jit(kid.reset)(key)
-    obs_env, _ = env.reset(jax.random.split(key)[0], params)
+    obs_env, _ = jax.jit(env.reset)(jax.random.split(key)[0], params)
     np.testing.assert_allclose(np.asarray(obs), np.asarray(obs_env), atol=1e-6)
     toward_goal = jax.jit(lambda s: world.goal_seeking_action(s.pos, s.theta, s.target))  # from the true pose
     step = jax.jit(kid.step)

@@ -103,11 +103,11 @@ def test_thesis16_inputs_and_five_actions():
     assert [jaxnav.ACTION_NAMES[a] for a in FIVE_ACTIONS] == ["F", "L30", "L60", "R30", "R60"]
     algo = make_learner("nnql", NNQLConfig(env="small", n_envs=8, num_updates=4, batch_size=16, replay_capacity=64,
                            learning_starts=8, obs_layout="thesis16", action_set="five", safe_rule=False))
-    rs = algo.init(jax.random.PRNGKey(0))
+    rs = jax.jit(algo.init)(jax.random.PRNGKey(0))  # (eager: op by op, ~3x the CPU time of one compile)
     assert rs.params["params"]["Dense_0"]["kernel"].shape == (16, 8)
     assert rs.params["params"]["Dense_1"]["kernel"].shape == (8, 5)
     rs, m = jax.jit(algo.run, static_argnums=1)(rs, 4)
-    a = algo.policy(rs.params)(rs.obs, rs.env_state)
+    a = jax.jit(lambda p, o, st: algo.policy(p)(o, st))(rs.params, rs.obs, rs.env_state)
     assert set(np.asarray(a).tolist()) <= set(FIVE_ACTIONS)
     assert set(np.asarray(algo.net_action(jnp.array(FIVE_ACTIONS))).tolist()) == set(range(5))
     with pytest.raises(ValueError, match="--obs-layout='x': allowed values are 'thesis20', 'thesis16'"):

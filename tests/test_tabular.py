@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import helpers
 import jaxnav
 from jaxnav.learners import linear_sarsa, tabular
 from jaxnav.learners.td import qlearning_td, sarsa_td
@@ -234,16 +235,16 @@ def trained_runs(tmp_path_factory):
 
 
 @pytest.mark.parametrize("algo", LEARNERS)
-def test_train_py_and_eval_py(algo, trained_runs):
+def test_train_py_and_eval_py(algo, trained_runs, capsys, monkeypatch):
     runs, procs = trained_runs
     _, err = procs[algo].communicate(timeout=600)
     assert procs[algo].returncode == 0, err
     run = runs / algo
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["algo"] == algo and cfg["config"]["env"] == "small"
-    p = subprocess.run([sys.executable, "eval.py", str(run), "--n-maps", "8", "--batch", "8", "--no-round-trip"],
-                       cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
-    assert p.returncode == 0, p.stderr
+    monkeypatch.chdir(ROOT)  # eval.py through its main() in process, as from the repository root
+    code = helpers.eval_module(monkeypatch).main([str(run), "--n-maps", "8", "--batch", "8", "--no-round-trip"])
+    assert code == 0, capsys.readouterr().err
     report = json.loads((run / "eval" / "eval.json").read_text())
     r = report["heldout"]
     assert report["algo"] == algo and r["n_episodes"] == 8

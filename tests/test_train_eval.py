@@ -1,4 +1,5 @@
-"""The drivers end to end: train.py / eval.py as subprocesses, checkpoints, resume = uninterrupted."""
+"""The drivers end to end: train.py as a subprocess, eval.py as one (--help) and through its main() in
+process (the same CLI code without another interpreter start), checkpoints, resume = uninterrupted."""
 import json
 import os
 import shutil
@@ -10,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 
+import helpers
 from jaxnav.run import checkpoint, files, trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,6 +35,17 @@ def trained_run(tmp_path_factory):
     return runs / "tiny"
 
 
+def eval_main(monkeypatch, capsys, argv):
+    """``python eval.py ARGV`` through its main() in process (no interpreter start, no re-import of
+    JAX): (exit status, stdout, stderr)."""
+    monkeypatch.chdir(ROOT)  # as the subprocess ran (scene:scenes/... paths)
+    ev = _eval_module(monkeypatch)
+    capsys.readouterr()
+    code = ev.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 def test_train_py_writes_the_run_folder(trained_run):
     for name in ("config.json", "metrics.jsonl", "fig5_3_successes_per_50_episodes.png",
                  "fig5_4_reward_and_exploration.png"):
@@ -42,10 +55,10 @@ def test_train_py_writes_the_run_folder(trained_run):
     assert checkpoint.complete_steps(trained_run / "checkpoints") == [40]
 
 
-def test_eval_py_reports(trained_run, tmp_path):
+def test_eval_py_reports(trained_run, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
-    p = run(["eval.py", str(trained_run), "--n-maps", "16", "--batch", "16", "--out", str(out)])
-    assert p.returncode == 0, p.stderr
+    code, _, err = eval_main(monkeypatch, capsys, [trained_run, "--n-maps", "16", "--batch", "16", "--out", out])
+    assert code == 0, err
     report = json.loads((out / "eval.json").read_text())
     for scenario in ("heldout", "thesis_round_trip"):
         r = report[scenario]
@@ -57,13 +70,14 @@ def test_eval_py_reports(trained_run, tmp_path):
     assert (out / "fig5_2_paths.png").stat().st_size > 1000
 
 
-def test_eval_py_on_other_envs_json(trained_run, tmp_path):
+def test_eval_py_on_other_envs_json(trained_run, tmp_path, capsys, monkeypatch):
     """``--env`` (repeatable: a profile and a scene file) gives one row per env; ``--json`` one line."""
     out = tmp_path / "ev"
-    p = run(["eval.py", str(trained_run), "--n-maps", "2", "--batch", "2", "--out", str(out), "--no-round-trip",
-             "--env", "small", "--env", "scene:scenes/tiny.txt", "--json"])
-    assert p.returncode == 0, p.stderr
-    line = json.loads(p.stdout.strip().splitlines()[-1])
+    code, stdout, err = eval_main(monkeypatch, capsys, [trained_run, "--n-maps", "2", "--batch", "2", "--out", out,
+                                                        "--no-round-trip", "--env", "small", "--env",
+                                                        "scene:scenes/tiny.txt", "--json"])
+    assert code == 0, err
+    line = json.loads(stdout.strip().splitlines()[-1])
     assert list(line["envs"]) == ["small", "scene:scenes/tiny.txt"]
     for r in line["envs"].values():
         assert abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
@@ -75,39 +89,33 @@ def test_eval_py_on_other_envs_json(trained_run, tmp_path):
     assert "| scene:scenes/tiny.txt | heldout |" in md and "%" in md
 
 
-def test_eval_py_env_errors(trained_run, tmp_path):
-    p = run(["eval.py", str(trained_run), "--env", "nowhere", "--out", str(tmp_path / "a")])
-    assert p.returncode == 2 and "--env='nowhere': allowed values are 'thesis-250'" in p.stderr
+def test_eval_py_env_errors(trained_run, tmp_path, capsys, monkeypatch):
+    code, _, err = eval_main(monkeypatch, capsys, [trained_run, "--env", "nowhere", "--out", tmp_path / "a"])
+    assert code == 2 and "--env='nowhere': allowed values are 'thesis-250'" in err
     bad = tmp_path / "bad.txt"  # a malformed scene: one line naming the file
     bad.write_text("jaxnav-scene: 1\nresolution: 1.0\nmap:\n###\n#S#\n")
-    p = run(["eval.py", str(trained_run), "--env", f"scene:{bad}", "--out", str(tmp_path / "b")])
-    assert p.returncode == 2 and str(bad) in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    code, _, err = eval_main(monkeypatch, capsys, [trained_run, "--env", f"scene:{bad}", "--out", tmp_path / "b"])
+    assert code == 2 and str(bad) in err and len(err.strip().splitlines()) == 1
 
 
-def test_eval_py_localize(trained_run, tmp_path):
+def test_eval_py_localize(trained_run, tmp_path, capsys, monkeypatch):
     """``--localize known --kidnap-at 3``: the same maps with the pose from a particle filter; the
     report records the setting; a bad value names the flag."""
     out = tmp_path / "ev"
-    p = run(["eval.py", str(trained_run), "--n-maps", "4", "--batch", "4", "--out", str(out), "--no-round-trip",
-             "--localize", "known", "--particles", "32", "--kidnap-at", "3", "--p-kidnap", "0.01", "--json"])
-    assert p.returncode == 0, p.stderr
+    code, _, err = eval_main(monkeypatch, capsys, [trained_run, "--n-maps", "4", "--batch", "4", "--out", out,
+                                                   "--no-round-trip", "--localize", "known", "--particles", "32",
+                                                   "--kidnap-at", "3", "--p-kidnap", "0.01", "--json"])
+    assert code == 0, err
     report = json.loads((out / "eval.json").read_text())
     assert report["localize"] == {"prior": "known", "particles": 32, "kidnap_at": 3, "p_kidnap": 0.01}
     r = report["heldout"]
     assert r["success"]["count"] + r["collision"]["count"] + r["timeout"]["count"] == 4
-    p = run(["eval.py", str(trained_run), "--localize", "uniform", "--particles", "1", "--out", str(tmp_path / "b")])
-    assert p.returncode == 2 and "particles=1: allowed values are integers >= 2" in p.stderr
+    code, _, err = eval_main(monkeypatch, capsys, [trained_run, "--localize", "uniform", "--particles", "1", "--out",
+                                                   tmp_path / "b"])
+    assert code == 2 and "particles=1: allowed values are integers >= 2" in err
 
 
-def _eval_module(monkeypatch):
-    """eval.py as a module (its main() in process)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("eval_script", ROOT / "eval.py")
-    ev = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "eval_script", ev)  # its dataclasses look their module up
-    spec.loader.exec_module(ev)
-    return ev
+_eval_module = helpers.eval_module  # eval.py as a module (its main() in process)
 
 
 def test_eval_py_planner(tmp_path, capsys, monkeypatch):
@@ -162,28 +170,28 @@ def test_eval_py_animate(trained_run, tmp_path, capsys, monkeypatch):
     assert "--animate=3: allowed values are integers 0..2" in capsys.readouterr().err
 
 
-def test_eval_py_missing_checkpoint(tmp_path):
-    p = run(["eval.py", str(tmp_path / "nope")])
-    assert p.returncode == 2 and "missing checkpoint" in p.stderr
+def test_eval_py_missing_checkpoint(tmp_path, capsys, monkeypatch):
+    code, _, err = eval_main(monkeypatch, capsys, [tmp_path / "nope"])
+    assert code == 2 and "missing checkpoint" in err
 
 
-def test_eval_py_partial_checkpoint(trained_run, tmp_path):
+def test_eval_py_partial_checkpoint(trained_run, tmp_path, capsys, monkeypatch):
     broken = tmp_path / "broken"
     (broken / "checkpoints" / "40.orbax-checkpoint-tmp-1").mkdir(parents=True)
     shutil.copy(trained_run / "config.json", broken / "config.json")
-    p = run(["eval.py", str(broken)])
-    assert p.returncode == 2 and "only partial" in p.stderr
+    code, _, err = eval_main(monkeypatch, capsys, [broken])
+    assert code == 2 and "only partial" in err
 
 
-def test_eval_py_wrong_format_version(trained_run, tmp_path):
+def test_eval_py_wrong_format_version(trained_run, tmp_path, capsys, monkeypatch):
     bad = tmp_path / "bad"
     shutil.copytree(trained_run, bad)
     meta_file = bad / "checkpoints" / "40" / "meta" / "metadata"
     meta = json.loads(meta_file.read_text())
     meta["format_version"] = 99
     meta_file.write_text(json.dumps(meta))
-    p = run(["eval.py", str(bad)])
-    assert p.returncode == 2 and "format_version=99" in p.stderr
+    code, _, err = eval_main(monkeypatch, capsys, [bad])
+    assert code == 2 and "format_version=99" in err
 
 
 def test_train_py_refuses_bad_values(tmp_path):
