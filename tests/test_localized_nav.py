@@ -19,7 +19,7 @@ import jaxnav
 from jaxnav import evaluation, sensors
 from jaxnav.localization import Particles
 from jaxnav.planners import localized, navigators
-from jaxnav.planners.qmdp import QMDPConfig, explore_action, particle_action
+from jaxnav.planners.qmdp import QMDPConfig, particle_action, wall_clearance
 
 ENV = "scene:scenes/tiny.txt"
 
@@ -43,7 +43,7 @@ def _at(st, pos, theta):
 def test_acts_on_the_estimate_only_when_the_readings_agree(nav):
     """All particles at the true pose: the action is ``particle_action``'s. All at another free
     pose whose readings (the env's sensor there) differ on more than 2 of the 9 rays by > 0.5 m:
-    the robot explores (``explore_action``) instead of following the plan of the wrong place."""
+    the robot explores (``wall_explore_action``) instead of following the plan of the wrong place."""
     env, params, penv, policy, _, reset = nav
     obs, st = reset(evaluation.heldout_keys(0, 1), params)
     z = obs[0, :9] * params.max_range
@@ -51,7 +51,7 @@ def test_acts_on_the_estimate_only_when_the_readings_agree(nav):
     cfg = QMDPConfig(rule="mode")
     plan = jax.jit(lambda m, v, parts, z: particle_action(params, m, v, parts, z, cfg))
     act_plan = int(plan(s0.map, s0.v[0], s0.parts, z))
-    act_explore = int(jax.jit(lambda z: explore_action(z, params, cfg, walls=True))(z))
+    act_explore = int(jax.jit(lambda z: localized.wall_explore_action(z, params, cfg))(z))
     assert int(policy(obs, st)[0]) == act_plan
 
     read = jax.jit(lambda p, t: sensors.sense(jax.random.PRNGKey(0), p, t, s0.map, s0.discs, params)[0][:9])
@@ -68,6 +68,32 @@ def test_acts_on_the_estimate_only_when_the_readings_agree(nav):
             assert int(policy(obs, wrong)[0]) == want, (goal_side, dth, agree)
             tried += agree < 7
     assert tried >= 3  # the wrong poses did exercise the explore branch
+
+
+def test_wall_explorer_goes_straight_in_the_open_and_never_takes_a_shielded_step():
+    """Nothing within R: straight ahead (the forward action with no turn). Random readings: the
+    chosen action's one-step path clears d_col + margin from the sensed points and the walls between
+    them (``qmdp.wall_clearance``, computed apart) whenever some forward action does; B otherwise."""
+    from jaxnav import world
+    from jaxnav.types import ACTION_B
+
+    env, params = jaxnav.make(ENV)
+    cfg = QMDPConfig(rule="mode")
+    act = jax.jit(jax.vmap(lambda z: localized.wall_explore_action(z, params, cfg)))
+    straight = int(np.flatnonzero((np.asarray(world.TURNS) == 0) & (np.arange(8) != ACTION_B))[0])
+    assert int(act(jnp.full((1, 9), params.max_range))[0]) == straight
+    z = jax.random.uniform(jax.random.PRNGKey(3), (256, 9), minval=0.05, maxval=params.max_range)
+    z = jnp.where(jax.random.uniform(jax.random.PRNGKey(4), (256, 9)) < 0.4, params.max_range, z)
+    near = jax.random.uniform(jax.random.PRNGKey(5), (256, 9), minval=0.02, maxval=0.6)  # boxed in, the back open
+    z = z.at[128:].set(near[128:].at[:, [4, 5]].set(params.max_range))
+    a = np.asarray(act(z))
+    clear = np.asarray(jax.vmap(lambda zz: wall_clearance(zz, params))(z))  # [256, 8]
+    thr = params.d_col + cfg.clearance_margin * params.step_length
+    fwd_ok = (np.delete(clear, ACTION_B, axis=1) > thr).any(axis=1)
+    back_only = ~fwd_ok & (clear[:, ACTION_B] > thr)
+    assert fwd_ok.sum() > 50 and back_only.sum() > 5, (fwd_ok.sum(), back_only.sum())  # both cases drawn
+    assert (clear[np.arange(256), a] > thr)[fwd_ok].all()
+    assert (a[fwd_ok] != ACTION_B).all() and (a[back_only] == ACTION_B).all()
 
 
 def test_a_finished_episode_stays_frozen_and_round_trips_plan_both_legs(nav):

@@ -13,7 +13,12 @@ value-iteration cost-to-go of the known map (``vi_planner.VIPlanner``, one per l
 model are computed once at the episode start and ride in the state. The action is
 ``qmdp.particle_action``: Q of the estimate's pose (``"mode"``, the most-likely-state rule) or the
 expected Q over a sample of particles (``"qmdp"``), shielded by the readings, exploring while the
-belief is not localized (``"greedy"``: the mode rule from the first step, no exploring).
+belief is not localized (``"greedy"``: the mode rule without that test) or while the readings
+disagree with the estimate (``make_policy``). Exploring follows what the robot sees
+(``wall_explore_action``: keep the sensed surfaces about 2 m off the path; straight on when nothing
+is in range), not the most open direction (``qmdp.explore_action``, ``explore="open"``): in the
+120 m halls the most open direction keeps the robot in the middle of halls whose readings are all
+R, where no filter can tell one hall from another.
 
 Episodes do not auto-reset: a robot whose episode ended stays frozen (its filter too), which is
 what ``evaluation.rollout`` counts (each robot's first episode); the belief is not rebuilt every
@@ -30,7 +35,8 @@ from flax import struct
 from jaxnav import world
 from jaxnav.checks import fail_unless
 from jaxnav.env import EnvWrapper
-from jaxnav.localization import LocalizationConfig, Localizer, Particles, PoseModel, _no_discs, particle_estimate
+from jaxnav.localization import (LocalizationConfig, Localizer, Particles, PoseModel, _no_discs, particle_estimate,
+                                 particle_localized)
 from jaxnav.planners.qmdp import QMDPConfig, explore_action, particle_action
 from jaxnav.planners.vi_planner import VIPlanner
 from jaxnav.types import EnvParams, EnvStateView, tree_select
@@ -129,20 +135,45 @@ class PFNavEnv(EnvWrapper):
         return obs, state, reward, term, trunc, info
 
 
+def wall_explore_action(z: jax.Array, params: EnvParams, cfg: QMDPConfig, keep: float = 2.0) -> jax.Array:
+    """Explore along what the robot sees (localization needs structure in the readings): among the
+    actions the shield lets through, the one whose path over ``cfg.explore_steps`` steps passes
+    nearest ``keep`` m from the sensed points and the walls between them (``qmdp.wall_clearance``);
+    with nothing within R, straight ahead. B only when every forward action is shielded. (A look-ahead
+    penalty as ``qmdp.particle_action``'s changed none of 96 held-out episodes: not used.)"""
+    from jaxnav.planners.qmdp import wall_clearance
+    from jaxnav.types import ACTION_B, NUM_ACTIONS
+
+    thr = params.d_col + cfg.clearance_margin * params.step_length
+    clear = jnp.minimum(wall_clearance(z, params, cfg.explore_steps), 2.0 * params.max_range)
+    shield = jnp.where(wall_clearance(z, params) <= thr, cfg.shield_penalty, 0.0)
+    back = jnp.zeros((NUM_ACTIONS,)).at[ACTION_B].set(0.5 * cfg.shield_penalty)
+    seen = jnp.any(z < params.max_range * (1.0 - 1e-4))
+    aim = jnp.where(seen, jnp.abs(clear - keep), 0.0)
+    return jnp.argmin(shield + back + aim + 1e-3 * jnp.abs(world.TURNS)).astype(jnp.int32)
+
+
 def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: int = 256, agree_tol: float | None = 0.5,
-                agree_rays: int = 7):
+                agree_rays: int = 7, explore: str = "walls", keep: float = 2.0):
     """``policy(obs [N, ...], state [N]) -> actions [N]``: ``qmdp.particle_action`` on each robot's
     belief with the cost-to-go of its current leg (rules in the module docstring).
 
     ``agree_tol`` (m; None: off): the readings must agree with the estimate before the robot acts
     on it: at least ``agree_rays`` of the 9 readings within ``agree_tol`` of the exact noise-free
     readings from the estimated pose on the known map (``Localizer.expected_readings``), else the
-    robot explores (``qmdp.explore_action``, shielded by the readings) as when the belief is spread.
-    Without it a belief that converged on the wrong place (most of the weight within 2 m, the pose
-    tens of metres off: the likelihood field's σ of 1 m forgives near misses) drives the plan of
-    another place, and every collision of the uniform-prior runs on rooms happened so."""
+    robot explores as when the belief is spread. Without it a belief that converged on the wrong
+    place (most of the weight within 2 m, the pose tens of metres off: the likelihood field's σ of
+    1 m forgives near misses) drives the plan of another place, and every collision of the
+    uniform-prior runs on rooms happened so.
+
+    ``explore``: ``"walls"`` (``wall_explore_action`` with ``keep`` m) or ``"open"``
+    (``qmdp.explore_action``, the benchmark's rule). Measured on 32 held-out maps a family, 4,096
+    particles, unknown start (docs/LOCALIZATION.md): halls 0 → 87.5%, rooms 65.6 → 87.5%, maze 100 →
+    96.9%; collisions 0 → 1-2 of 32 on halls and rooms (keep = 1.5 m on 8 halls maps: 6 successes
+    and a collision, 2 m: 7 and none)."""
     fail_unless(rule in RULES, f"rule={rule!r}: allowed values are {', '.join(map(repr, RULES))}")
     fail_unless(agree_tol is None or agree_tol > 0, f"agree_tol={agree_tol!r}: allowed values are None or > 0")
+    fail_unless(explore in ("open", "walls"), f"explore={explore!r}: allowed values are 'open', 'walls'")
     cfg = QMDPConfig(rule="qmdp" if rule == "qmdp" else "mode", explore_spread=1e9 if rule == "greedy" else 2.0)
     res = float(params.resolution)
 
@@ -150,10 +181,14 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
         v = s.v[jnp.clip(s.leg, 0, s.v.shape[0] - 1)]
         z = o[:params.num_rays] * params.max_range
         a = particle_action(params, s.map, v, s.parts, z, cfg, samples)
+        if explore == "walls":
+            localized = particle_localized(s.parts, v.shape, res, cfg.explore_spread, cfg.localized_mass)
+            a = jnp.where(localized, a, wall_explore_action(z, params, cfg, keep))
         if agree_tol is None:
             return a
         pos, theta = particle_estimate(s.parts, v.shape, res)
         agree = jnp.sum(jnp.abs(env.loc.expected_readings(s.map, pos, theta) - z) <= agree_tol) >= agree_rays
-        return jnp.where(agree, a, explore_action(z, params, cfg, walls=True))
+        fallback = wall_explore_action(z, params, cfg, keep) if explore == "walls" else explore_action(z, params, cfg, walls=True)
+        return jnp.where(agree, a, fallback)
 
     return jax.vmap(one)
