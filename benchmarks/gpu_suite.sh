@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue16j issue16k issue17g (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue16j issue16k issue17g issue17h issue16m (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -178,6 +178,33 @@ for s in "${steps[@]}"; do
         --repeats 3 --jaxnav-profiles thesis-250 small --no-jaxmarl-step --name peers_issue22
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17g.tar" benchmarks/results/*issue17g* \
         benchmarks/results/*peers_issue22* 2>/dev/null; fi ;;
+    issue17h)  # (~330 s) issue 17 on the card: pf_mode from an unknown start on 256 held-out maps of rooms, halls
+      # and maze (eval.py, 4,096 particles a robot) beside the VI oracle with the true pose on the same maps; the
+      # filter's throughput at 1,024 robots x 1,024 particles
+      tag=$(python3 -c 'from benchmarks import common; print(common.device_tag())')
+      for f in rooms halls maze; do
+        run 100 python3 eval.py --planner pf_mode --env "$f" --localize uniform --n-maps 256 --no-round-trip --out "/tmp/ev17h/$f"
+        cp "/tmp/ev17h/$f/report.md" "benchmarks/results/eval_pf_mode_${f}_256maps_issue17h_$tag.md" 2>/dev/null
+        cp "/tmp/ev17h/$f/eval.json" "benchmarks/results/eval_pf_mode_${f}_256maps_issue17h_$tag.json" 2>/dev/null
+      done
+      run 60 python3 eval.py --planner value_iteration --env rooms --env halls --env maze --n-maps 256 --no-round-trip \
+        --out /tmp/ev17h/vi
+      cp /tmp/ev17h/vi/report.md "benchmarks/results/eval_vi_256maps_issue17h_$tag.md" 2>/dev/null
+      run 60 python3 -m benchmarks.localization --env maze-small --rules --throughput-robots 1024 --particles 1024 \
+        --filters rays field --name localization_throughput_issue17h_1024x1024
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17h.tar" benchmarks/results/*issue17h* 2>/dev/null; fi ;;
+    issue16m)  # the one call when the device budget allows one (~550 s): issue16k (issue 16's missing 1,000-map
+      # rows, the filter's throughput), the default run timed on the card, pf_mode on 256 held-out halls maps
+      CKPT16=${CKPT16:-ckpt/default_halls} bash "$0" issue16k
+      R16=${RUNS16:-/tmp/runs16m}; start=$SECONDS
+      run 120 python3 train.py --runs-dir "$R16" --run-name generalist --overwrite --no-progress
+      echo "=== python train.py wall s (process, with imports and compile): $((SECONDS - start))"
+      cp "$R16"/generalist/metrics.jsonl benchmarks/results/issue16m_train_metrics_gpu.jsonl 2>/dev/null
+      tag=$(python3 -c 'from benchmarks import common; print(common.device_tag())')
+      run 90 python3 eval.py --planner pf_mode --env halls --localize uniform --n-maps 256 --no-round-trip --out /tmp/ev16m
+      cp /tmp/ev16m/report.md "benchmarks/results/eval_pf_mode_halls_256maps_issue16m_$tag.md" 2>/dev/null
+      cp /tmp/ev16m/eval.json "benchmarks/results/eval_pf_mode_halls_256maps_issue16m_$tag.json" 2>/dev/null
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16m.tar" benchmarks/results/*issue16m* 2>/dev/null; fi ;;
     issue16j|issue16k)  # issue16k, the shortest call (~340 s): issue 16's missing 1,000-map rows (the learner and the
       # belief planner on rooms-250 and serpentine-250, the planner on clutter-250; the checkpoint in ckpt/default_halls)
       # and issue 17's filter throughput; issue16j (~520 s) adds the guided step at larger N and the default run timed

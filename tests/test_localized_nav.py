@@ -29,7 +29,9 @@ def nav():
     env, params = jaxnav.make(ENV)
     penv = localized.PFNavEnv(env, params, particles=64, prior="known")
     reset = jax.jit(jax.vmap(penv.reset, in_axes=(0, None)), static_argnums=1)
-    return (env, params, penv, jax.jit(localized.make_policy(penv, params, "mode")),
+    # The agreement gate alone (the shield's memory, its wedges and the progress monitor have their own tests).
+    gate = localized.make_policy(penv, params, "mode", use_memory=False, wedges=False, monitor=False)
+    return (env, params, penv, jax.jit(gate),
             jax.jit(jax.vmap(penv.step, in_axes=(0, 0, 0, None)), static_argnums=3), reset)
 
 
@@ -156,3 +158,85 @@ def test_eval_py_pf_planner(tmp_path, capsys, monkeypatch):
         navigators.make("thermal", env, params, particles=8)
     with pytest.raises(ValueError, match="prior='x': allowed values are 'uniform', 'known'"):
         navigators.make("pf_mode", env, params, prior="x")
+
+
+def test_carried_points_match_the_motion_model():
+    """``carry_points`` (odometry) equals the robot-frame coordinates of fixed world points before and
+    after ``world.motion`` (noise-free eq. 5.12), computed by rigid transforms in NumPy, for every
+    action and both drives."""
+    from jaxnav import world
+
+    _, params = jaxnav.make(ENV)
+    rng = np.random.default_rng(0)
+    world_pts = rng.uniform(-5, 5, (20, 2))
+    pos0, th0 = np.array([1.0, 2.0]), 0.7
+
+    def frame(p, pos, th):  # world -> robot frame
+        c, s = np.cos(th), np.sin(th)
+        d = p - pos
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1)
+
+    for drive in ("diff", "omni"):
+        prm = params.replace(drive=drive) if drive == "omni" else params
+        for a in range(8):
+            pos1, th1, _, _ = world.motion(jax.random.PRNGKey(0), jnp.asarray(pos0, jnp.float32), jnp.float32(th0),
+                                           jnp.int32(a), prm)
+            got = np.asarray(localized.carry_points(jnp.asarray(frame(world_pts, pos0, th0), jnp.float32), jnp.int32(a), prm))
+            np.testing.assert_allclose(got, frame(world_pts, np.asarray(pos1), float(th1)), atol=1e-4)
+
+
+def test_the_shield_sees_into_the_wedge_between_rays():
+    """The collision found on a held-out rooms map: a door jamb between the 0° ray (reading R) and
+    the -40° ray (0.57 m). A box placed there (``world.clearance`` with the map's own box test, so
+    the truth is the env's) is hit by F's swept step; the readings' shield (``qmdp.wall_clearance``)
+    lets F through, the wedge shield blocks it. In the open it blocks nothing."""
+    from jaxnav import geometry
+
+    _, params = jaxnav.make(ENV)
+    cfg = QMDPConfig(rule="mode")
+    thr = params.d_col + cfg.clearance_margin * params.step_length
+    z = jnp.full((9,), params.max_range).at[3].set(4.5).at[8].set(0.57)
+    # A 0.2 m-thick jamb whose left face the -40° ray hits, reaching to 0.3 m right of F's line (robot
+    # at the origin, heading +x): the 0° ray passes it, the -40° ray meets its face first.
+    hit = (0.57 + params.robot_radius) * np.array([np.cos(np.deg2rad(-40)), np.sin(np.deg2rad(-40))])
+    box = jnp.array([[hit[0]], [-3.0], [hit[0] + 0.2], [-0.3]], jnp.float32)  # x0, y0, x1, y1 [4, 1]
+    assert -3.0 < hit[1] < -0.3 and 0.3 / np.tan(np.deg2rad(40)) < hit[0]  # the ray's first contact is the face
+    xs = np.linspace(0, params.step_length, 21)
+    gap = np.maximum(np.maximum(box[0, 0] - xs, xs - box[2, 0]), 0.0) ** 2 + max(float(box[1, 0]), 0.0 - float(box[3, 0]), 0.0) ** 2
+    assert np.allclose(gap[::10], [float(geometry.point_box_distance2(jnp.array([x, 0.0]), box, jnp.array([True]))[0])
+                                   for x in xs[::10]])  # the env's own box distance agrees with the NumPy one
+    swept = float(np.sqrt(gap.min())) - params.robot_radius
+    assert swept < 0  # F runs into it
+    assert float(wall_clearance(z, params)[0]) > thr  # the 9 readings alone do not stop F
+    assert bool(localized.wedge_blocked(z, params, cfg)[0])
+    assert not bool(jnp.any(localized.wedge_blocked(jnp.full((9,), params.max_range), params, cfg)))
+
+
+def test_the_progress_monitor_distrusts_an_estimate_that_makes_no_progress(nav):
+    """An estimate that stays put (the robot circling on another place's plan): after STALL_STEPS
+    steps the monitor orders STALL_EXPLORE steps of exploring, counting down; an estimate whose
+    cost-to-go falls a step length a step never fires it."""
+    env, params, penv, _, _, reset = nav
+    _, st = reset(evaluation.heldout_keys(0, 1), params)
+    s = jax.tree.map(lambda a: a[0], st)
+    mon = jax.jit(lambda s, parts: penv._monitor(s, s.env, parts, params))
+    fired = None
+    for t in range(localized.STALL_STEPS + 5):
+        s = s.replace(**mon(s, s.parts))
+        if fired is None and int(s.calm) > 0:
+            fired = t
+    assert fired == localized.STALL_STEPS - 1 and int(s.calm) == localized.STALL_EXPLORE - 5
+    # progress: the estimate walks down the cost-to-go field (a particle cloud at each better cell)
+    s = jax.tree.map(lambda a: a[0], st)
+    v = np.asarray(s.v[0])
+    r, c = np.unravel_index(np.nanargmax(np.where(np.isfinite(v), v, np.nan)), v.shape)
+    n = s.parts.pos.shape[0]
+    for t in range(12):
+        nbr = [(r + dr, c + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)
+               if 0 <= r + dr < v.shape[0] and 0 <= c + dc < v.shape[1] and np.isfinite(v[r + dr, c + dc])]
+        r, c = min(nbr, key=lambda rc: v[rc])
+        p = (np.array([c, r]) + 0.5) * params.resolution
+        parts = Particles(pos=jnp.broadcast_to(jnp.asarray(p, jnp.float32), (n, 2)), theta=s.parts.theta,
+                          weight=s.parts.weight)
+        s = s.replace(**mon(s, parts))
+        assert int(s.calm) == 0

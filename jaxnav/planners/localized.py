@@ -20,6 +20,16 @@ is in range), not the most open direction (``qmdp.explore_action``, ``explore="o
 120 m halls the most open direction keeps the robot in the middle of halls whose readings are all
 R, where no filter can tell one hall from another.
 
+Three safety and recovery rules (measured on held-out rooms and halls maps, docs/LOCALIZATION.md):
+the shield also blocks a step that comes near a ray end point of the last ``MEMORY_STEPS`` steps
+(carried into the robot's frame by odometry, ``carry_points``; inflated by ``MEMORY_INFLATE``) and
+near the wedge between two adjacent rays of which one hit (``wedge_points``): the 9 rays 40° apart
+miss the end face of a wall that lies between them, and every collision of the wall explorer on
+rooms and halls was such a face; a progress monitor (``PFNavEnv._monitor``) makes the robot explore
+when the cost-to-go at the estimate has not fallen for ``STALL_STEPS`` steps (a wrong estimate in
+the open, where every reading is R and agrees with any open pose, kept robots circling on another
+place's plan until the episode timed out).
+
 Episodes do not auto-reset: a robot whose episode ended stays frozen (its filter too), which is
 what ``evaluation.rollout`` counts (each robot's first episode); the belief is not rebuilt every
 step for an auto-reset that nobody reads.
@@ -37,11 +47,15 @@ from jaxnav.checks import fail_unless
 from jaxnav.env import EnvWrapper
 from jaxnav.localization import (LocalizationConfig, Localizer, Particles, PoseModel, _no_discs, particle_estimate,
                                  particle_localized)
-from jaxnav.planners.qmdp import QMDPConfig, explore_action, particle_action
+from jaxnav.planners.qmdp import QMDPConfig, explore_action, particle_action, points_clearance, wall_clearance
 from jaxnav.planners.vi_planner import VIPlanner
-from jaxnav.types import EnvParams, EnvStateView, tree_select
+from jaxnav.types import ACTION_B, NUM_ACTIONS, EnvParams, EnvStateView, tree_select
 
 RULES = ("mode", "qmdp", "greedy")
+MEMORY_STEPS = 8  # steps of ray end points the shield remembers (PFNavState.mem)
+MEMORY_INFLATE = 0.25  # m: a remembered hit stands for a surface around it (memory_blocked)
+STALL_STEPS = 50  # steps without progress on the estimate's plan before the estimate is distrusted
+STALL_EXPLORE = 40  # steps of exploring along the walls that a stall orders
 PRIORS = ("uniform", "known")
 
 
@@ -56,6 +70,33 @@ class PFNavState(EnvStateView):
     finished: jax.Array  # bool []: the episode has ended (the robot and its filter are frozen)
     kid_pos: jax.Array  # float32 [2]: where a kidnapping carries the robot
     kid_theta: jax.Array  # float32 []
+    mem: jax.Array  # float32 [memory x 9, 2]: the ray end points of the last steps, in the robot's frame now
+    mem_ok: jax.Array  # bool [memory x 9]: that ray hit
+    est: jax.Array  # float32 [2]: the filter's position estimate after the last step
+    best: jax.Array  # float32 []: the least cost-to-go (m) of the estimate since the progress monitor's reset
+    stall: jax.Array  # int32 []: steps since the estimate's cost-to-go last fell below ``best`` - 0.5 m
+    calm: jax.Array  # int32 []: steps left of exploring that a stall ordered (the estimate is not trusted)
+
+
+def ray_points(z: jax.Array, params: EnvParams) -> tuple[jax.Array, jax.Array]:
+    """The robot-frame points [9, 2] that readings ``z`` [9] (m from the rim) hit, and which hit [9]."""
+    rho = z + params.robot_radius
+    pts = jnp.stack([rho * jnp.cos(world.RAY_ANGLES), rho * jnp.sin(world.RAY_ANGLES)], -1)
+    return pts, z < params.max_range * (1.0 - 1e-4)
+
+
+def carry_points(pts: jax.Array, action: jax.Array, params: EnvParams) -> jax.Array:
+    """Robot-frame points [N, 2] seen in the frame after ``action``: the noise-free motion of eq. 5.12
+    (``world.motion``: turn by the action's angle, then one step along the new heading; B one step
+    back; the omni drive moves along the angle without turning). Odometry only, no pose."""
+    turn = world.TURNS[action]
+    step = world.STEP_SIGN[action] * params.step_length
+    if params.drive == "omni":
+        return pts - step * jnp.stack([jnp.cos(turn), jnp.sin(turn)])
+    c, s = jnp.cos(turn), jnp.sin(turn)
+    x = c * pts[:, 0] + s * pts[:, 1] - step
+    y = -s * pts[:, 0] + c * pts[:, 1]
+    return jnp.stack([x, y], -1)
 
 
 def filter_config(particles: int, p_kidnap: float = 0.05) -> LocalizationConfig:
@@ -81,7 +122,7 @@ class PFNavEnv(EnvWrapper):
 
     def __init__(self, env, params: EnvParams, particles: int = 4096, prior: str = "uniform", pool: int = 16,
                  kidnap_at: int | None = None, p_kidnap: float = 0.05, heading_noise: float = 0.02,
-                 step_noise: float = 0.05):
+                 step_noise: float = 0.05, memory: int = MEMORY_STEPS):
         fail_unless(isinstance(particles, int) and particles >= 2, f"particles={particles!r}: allowed values are integers >= 2")
         fail_unless(prior in PRIORS, f"prior={prior!r}: allowed values are {', '.join(map(repr, PRIORS))}")
         fail_unless(isinstance(pool, int) and pool >= 1, f"pool={pool!r}: allowed values are integers >= 1")
@@ -89,7 +130,9 @@ class PFNavEnv(EnvWrapper):
                     f"kidnap_at={kidnap_at!r}: allowed values are None or 0 .. max_steps - 1 = {params.max_steps - 1}")
         fail_unless(0.0 <= p_kidnap < 1.0, f"p_kidnap={p_kidnap!r}: allowed values are [0, 1)")
         fail_unless(params.num_rays == 9, f"num_rays={params.num_rays}: the acting rules' shield reads the thesis's 9 rays")
+        fail_unless(isinstance(memory, int) and memory >= 1, f"memory={memory!r}: allowed values are integers >= 1")
         self.env, self.n_particles, self.prior, self.pool, self.kidnap_at = env, particles, prior, pool, kidnap_at
+        self.memory = memory
         fp = params.replace(heading_noise=float(heading_noise), step_noise=float(step_noise))
         self.loc = Localizer(fp, filter_config(particles, p_kidnap).validate())
 
@@ -112,8 +155,39 @@ class PFNavEnv(EnvWrapper):
         kp, kt = self.loc.uniform_poses(k_kid, model.free, 16)
         clear = jax.vmap(lambda q: world.clearance(q, es.map, _no_discs(), params))(kp)
         j = jnp.argmax(clear >= 0.5)
+        pts, ok = ray_points(self._z(obs, params), params)
+        mem = jnp.zeros((self.memory * 9, 2), jnp.float32).at[:9].set(pts)
+        mem_ok = jnp.zeros((self.memory * 9,), bool).at[:9].set(ok)
+        est, _ = particle_estimate(parts, v.shape[1:], float(params.resolution))
         return obs, PFNavState(env=es, parts=parts, v=v, model=model, finished=jnp.bool_(False), kid_pos=kp[j],
-                               kid_theta=kt[j])
+                               kid_theta=kt[j], mem=mem, mem_ok=mem_ok, est=est, best=self._cost(v, es.leg, est, params),
+                               stall=jnp.int32(0), calm=jnp.int32(0))
+
+    def _cost(self, v: jax.Array, leg: jax.Array, pos: jax.Array, params: EnvParams) -> jax.Array:
+        """The leg's VI cost-to-go (m) at position ``pos`` (its cell; clamped to the map)."""
+        h, w = v.shape[1:]
+        r = jnp.clip(jnp.floor(pos[1] / params.resolution).astype(jnp.int32), 0, h - 1)
+        c = jnp.clip(jnp.floor(pos[0] / params.resolution).astype(jnp.int32), 0, w - 1)
+        return v[jnp.clip(leg, 0, v.shape[0] - 1), r, c]
+
+    def _monitor(self, state: PFNavState, es, parts: Particles, params: EnvParams) -> dict:
+        """The progress monitor: acting on a right estimate, the cost-to-go at the estimate falls about
+        a step length a step (the VI cost-to-go is monotone along its plan). A wrong estimate that the
+        readings cannot refute (halls, where every reading is R in the open and any open pose agrees)
+        leaves the robot circling on the plan of another place: after ``STALL_STEPS`` steps without the
+        estimate's cost-to-go falling 0.5 m below its least value, the robot explores along the walls
+        for ``STALL_EXPLORE`` steps (``make_policy``). The least value restarts when the estimate jumps
+        (> 3 m in a step: the filter moved to another mode), the leg changes or a stall fires."""
+        est, _ = particle_estimate(parts, state.v.shape[1:], float(params.resolution))
+        cost = self._cost(state.v, es.leg, est, params)
+        restart = (jnp.linalg.norm(est - state.est) > 3.0) | (es.leg != state.env.leg) | (state.calm > 0)
+        better = cost < state.best - 0.5
+        stall = jnp.where(restart | better, 0, state.stall + 1)
+        fire = stall >= STALL_STEPS
+        best = jnp.where(restart | better, cost, state.best)
+        calm = jnp.where(fire, STALL_EXPLORE, jnp.maximum(state.calm - 1, 0))
+        return {"est": est, "best": best, "stall": jnp.where(fire, 0, stall).astype(jnp.int32),
+                "calm": calm.astype(jnp.int32)}
 
     def step(self, key: jax.Array, state: PFNavState, action: jax.Array, params: EnvParams | None = None):
         """The env's step without auto-reset (the robot carried off first at ``kidnap_at``), then the
@@ -125,9 +199,15 @@ class PFNavEnv(EnvWrapper):
             kid = es.time == self.kidnap_at
             es = es.replace(pos=jnp.where(kid, state.kid_pos, es.pos), theta=jnp.where(kid, state.kid_theta, es.theta))
         obs, es2, reward, term, trunc, info = self.env.step_env(k_env, es, action, params)
-        parts = self.loc.pf_step(k_pf, state.model, state.parts, action, self._z(obs, params))
-        moved = {"env": es2, "parts": parts, "finished": state.finished | term | trunc}
-        kept = {"env": state.env, "parts": state.parts, "finished": state.finished}
+        z = self._z(obs, params)
+        parts = self.loc.pf_step(k_pf, state.model, state.parts, action, z)
+        pts, ok = ray_points(z, params)
+        mem = jnp.concatenate([pts, carry_points(state.mem, action, params)[:-9]])
+        mem_ok = jnp.concatenate([ok, state.mem_ok[:-9]])
+        moved = {"env": es2, "parts": parts, "finished": state.finished | term | trunc, "mem": mem, "mem_ok": mem_ok,
+                 **self._monitor(state, es2, parts, params)}
+        kept = {"env": state.env, "parts": state.parts, "finished": state.finished, "mem": state.mem,
+                "mem_ok": state.mem_ok, "est": state.est, "best": state.best, "stall": state.stall, "calm": state.calm}
         state = state.replace(**tree_select(state.finished, kept, moved))
         est, _ = particle_estimate(state.parts, state.v.shape[1:], float(params.resolution))
         info = dict(info, final_observation=obs, final_pos=state.env.pos, final_theta=state.env.theta,
@@ -135,18 +215,53 @@ class PFNavEnv(EnvWrapper):
         return obs, state, reward, term, trunc, info
 
 
-def wall_explore_action(z: jax.Array, params: EnvParams, cfg: QMDPConfig, keep: float = 2.0) -> jax.Array:
+def memory_blocked(state: PFNavState, params: EnvParams, cfg: QMDPConfig) -> jax.Array:
+    """bool [8]: the actions whose swept step comes within d_col + margin of a point an earlier ray
+    hit (``PFNavState.mem``, carried by odometry): what lies between this step's rays, e.g. the end
+    face of a wall or a door jamb, that the 9 rays 40° apart can miss."""
+    thr = params.d_col + cfg.clearance_margin * params.step_length + MEMORY_INFLATE
+    return points_clearance(state.mem, state.mem_ok, params) <= thr
+
+
+def wedge_blocked(z: jax.Array, params: EnvParams, cfg: QMDPConfig) -> jax.Array:
+    """bool [8]: the actions whose swept step comes within d_col + margin of ``wedge_points``."""
+    pts, ok = wedge_points(z, params)
+    return points_clearance(pts, ok, params) <= params.d_col + cfg.clearance_margin * params.step_length
+
+
+def wedge_points(z: jax.Array, params: EnvParams, samples: int = 3) -> tuple[jax.Array, jax.Array]:
+    """Robot-frame points [9 x samples, 2] (and which count [9 x samples]) where a surface that a ray
+    hit may continue unseen: between each pair of adjacent rays (40° apart) of which at least one hit,
+    on the arc at the nearer hit's range. The neighbour that saw farther proves only its own line
+    free, so a wall whose end face lies in the wedge between them is invisible to both and to a
+    straight drive along the other ray (a collision seen on held-out rooms maps: the -40° ray hit a
+    jamb at 0.57 m, the 0° ray read R, and F ran into the jamb). The chord of ``qmdp.wall_clearance``
+    lies inside this arc; the arc is the conservative bound."""
+    hit = z < params.max_range * (1.0 - 1e-4)
+    rho = z + params.robot_radius
+    near = jnp.minimum(rho, jnp.roll(rho, -1))
+    ok = hit | jnp.roll(hit, -1)
+    gap = world.wrap_angle(jnp.roll(world.RAY_ANGLES, -1) - world.RAY_ANGLES)  # [9]: 40° each
+    u = (jnp.arange(samples, dtype=jnp.float32) + 1.0) / (samples + 1.0)
+    ang = world.RAY_ANGLES[:, None] + u[None, :] * gap[:, None]  # [9, samples]
+    pts = near[:, None, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
+    return pts.reshape(-1, 2), jnp.repeat(ok, samples)
+
+
+def wall_explore_action(z: jax.Array, params: EnvParams, cfg: QMDPConfig, keep: float = 2.0,
+                        extra_blocked: jax.Array | None = None) -> jax.Array:
     """Explore along what the robot sees (localization needs structure in the readings): among the
     actions the shield lets through, the one whose path over ``cfg.explore_steps`` steps passes
     nearest ``keep`` m from the sensed points and the walls between them (``qmdp.wall_clearance``);
     with nothing within R, straight ahead. B only when every forward action is shielded. (A look-ahead
-    penalty as ``qmdp.particle_action``'s changed none of 96 held-out episodes: not used.)"""
-    from jaxnav.planners.qmdp import wall_clearance
-    from jaxnav.types import ACTION_B, NUM_ACTIONS
-
+    penalty as ``qmdp.particle_action``'s changed none of 96 held-out episodes: not used.)
+    ``extra_blocked`` [8]: actions shielded besides (``memory_blocked``)."""
     thr = params.d_col + cfg.clearance_margin * params.step_length
     clear = jnp.minimum(wall_clearance(z, params, cfg.explore_steps), 2.0 * params.max_range)
-    shield = jnp.where(wall_clearance(z, params) <= thr, cfg.shield_penalty, 0.0)
+    blocked = wall_clearance(z, params) <= thr
+    if extra_blocked is not None:
+        blocked = blocked | extra_blocked
+    shield = jnp.where(blocked, cfg.shield_penalty, 0.0)
     back = jnp.zeros((NUM_ACTIONS,)).at[ACTION_B].set(0.5 * cfg.shield_penalty)
     seen = jnp.any(z < params.max_range * (1.0 - 1e-4))
     aim = jnp.where(seen, jnp.abs(clear - keep), 0.0)
@@ -154,7 +269,8 @@ def wall_explore_action(z: jax.Array, params: EnvParams, cfg: QMDPConfig, keep: 
 
 
 def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: int = 256, agree_tol: float | None = 0.5,
-                agree_rays: int = 7, explore: str = "walls", keep: float = 2.0):
+                agree_rays: int = 7, explore: str = "walls", keep: float = 2.0, use_memory: bool = True,
+                monitor: bool = True, wedges: bool = True):
     """``policy(obs [N, ...], state [N]) -> actions [N]``: ``qmdp.particle_action`` on each robot's
     belief with the cost-to-go of its current leg (rules in the module docstring).
 
@@ -165,6 +281,10 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
     place (most of the weight within 2 m, the pose tens of metres off: the likelihood field's σ of
     1 m forgives near misses) drives the plan of another place, and every collision of the
     uniform-prior runs on rooms happened so.
+
+    ``use_memory`` / ``wedges``: the shield's remembered ray end points (``memory_blocked``) and the
+    wedges between rays (``wedge_blocked``), for every action the robot takes; ``monitor``: explore
+    while the progress monitor distrusts the estimate (``PFNavState.calm`` > 0).
 
     ``explore``: ``"walls"`` (``wall_explore_action`` with ``keep`` m) or ``"open"``
     (``qmdp.explore_action``, the benchmark's rule). Measured on 32 held-out maps a family, 4,096
@@ -180,15 +300,19 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
     def one(o, s):
         v = s.v[jnp.clip(s.leg, 0, s.v.shape[0] - 1)]
         z = o[:params.num_rays] * params.max_range
-        a = particle_action(params, s.map, v, s.parts, z, cfg, samples)
+        mb = memory_blocked(s, params, cfg) if use_memory else jnp.zeros((8,), bool)
+        if wedges:
+            mb = mb | wedge_blocked(z, params, cfg)
+        a = particle_action(params, s.map, v, s.parts, z, cfg, samples, extra_blocked=mb)
         if explore == "walls":
             localized = particle_localized(s.parts, v.shape, res, cfg.explore_spread, cfg.localized_mass)
-            a = jnp.where(localized, a, wall_explore_action(z, params, cfg, keep))
-        if agree_tol is None:
-            return a
-        pos, theta = particle_estimate(s.parts, v.shape, res)
-        agree = jnp.sum(jnp.abs(env.loc.expected_readings(s.map, pos, theta) - z) <= agree_tol) >= agree_rays
-        fallback = wall_explore_action(z, params, cfg, keep) if explore == "walls" else explore_action(z, params, cfg, walls=True)
-        return jnp.where(agree, a, fallback)
+            a = jnp.where(localized, a, wall_explore_action(z, params, cfg, keep, mb))
+        fallback = (wall_explore_action(z, params, cfg, keep, mb) if explore == "walls"
+                    else explore_action(z, params, cfg, walls=True, extra_blocked=mb))
+        trust = s.calm == 0 if monitor else jnp.bool_(True)
+        if agree_tol is not None:
+            pos, theta = particle_estimate(s.parts, v.shape, res)
+            trust = trust & (jnp.sum(jnp.abs(env.loc.expected_readings(s.map, pos, theta) - z) <= agree_tol) >= agree_rays)
+        return jnp.where(trust, a, fallback)
 
     return jax.vmap(one)

@@ -154,7 +154,7 @@ def pose_q(params, m, v: jax.Array, pos: jax.Array, theta: jax.Array, cfg: QMDPC
 
 
 def particle_action(params, m, v: jax.Array, parts, z: jax.Array, cfg: QMDPConfig = QMDPConfig(), samples: int = 256,
-                    collision_test: bool = False) -> jax.Array:
+                    collision_test: bool = False, extra_blocked: jax.Array | None = None) -> jax.Array:
     """The action of a particle belief (``localization.Particles``) with readings ``z`` [9] (m), for
     maps too large for ``q_table`` (8 × n_headings × H × W: 36 M entries a robot on 250 × 250).
 
@@ -165,7 +165,8 @@ def particle_action(params, m, v: jax.Array, parts, z: jax.Array, cfg: QMDPConfi
     planning cell (the grid inflated by the robot's radius) carries ``blocked_penalty``.
     ``"mode"``: Q of the estimate's pose (``localization.particle_estimate``, the densest 3 × 3-cell
     window), with the collision test. Both are shielded by the readings (``wall_clearance``: the
-    sensed points and the walls between adjacent hits), take B only when every forward action is
+    sensed points and the walls between adjacent hits; ``extra_blocked`` [8], e.g. from a memory
+    of earlier readings, shields more actions), take B only when every forward action is
     shielded (as the explore rule), avoid a step that a second one the same way would turn into a
     collision (``lookahead_penalty``) and explore until localized:
     while less than ``cfg.localized_mass`` of the weight lies within ``cfg.explore_spread`` m of the
@@ -186,10 +187,12 @@ def particle_action(params, m, v: jax.Array, parts, z: jax.Array, cfg: QMDPConfi
         cost = pose_q(params, m, v, pos, theta, cfg, True)
     thr = params.d_col + cfg.clearance_margin * params.step_length
     blocked = wall_clearance(z, params) <= thr
+    if extra_blocked is not None:
+        blocked = blocked | extra_blocked
     ahead = wall_clearance(z, params, 2.0) <= thr  # a second step the same way would collide: a dead end ahead
     back = jnp.zeros((NUM_ACTIONS,)).at[ACTION_B].set(0.5 * cfg.shield_penalty)  # B last (no ray looks back)
     a = jnp.argmin(cost + cfg.shield_penalty * blocked + cfg.lookahead_penalty * ahead + back).astype(jnp.int32)
-    return jnp.where(localized, a, explore_action(z, params, cfg, walls=True))
+    return jnp.where(localized, a, explore_action(z, params, cfg, walls=True, extra_blocked=extra_blocked))
 
 
 def shield_cost(z: jax.Array, params, cfg: QMDPConfig = QMDPConfig()) -> jax.Array:
@@ -215,25 +218,37 @@ def wall_clearance(z: jax.Array, params, steps: float = 1.0, gap: float = 2.0, s
     mid = pts[:, None, :] + u[None, :, None] * (nxt - pts)[:, None, :]  # [9, samples, 2]
     allp = jnp.concatenate([pts, mid.reshape(-1, 2)])
     ok = jnp.concatenate([hit, jnp.repeat(both, samples)])
+    return points_clearance(allp, ok, params, steps)
+
+
+def points_clearance(pts: jax.Array, ok: jax.Array, params, steps: float = 1.0) -> jax.Array:
+    """Distance [8] from each action's swept path (``steps`` step lengths, B backwards) to the
+    nearest of the robot-frame points ``pts`` [N, 2] where ``ok`` [N], minus r (m); points behind the
+    motion are ignored (they only get farther away), as in ``world.step_clearance``."""
+    r, s = params.robot_radius, params.step_length * steps
     head = world.MOTION_HEADING  # [8]
-    f = allp[None, :, 0] * jnp.cos(head)[:, None] + allp[None, :, 1] * jnp.sin(head)[:, None]  # [8, N] along
-    lat = -allp[None, :, 0] * jnp.sin(head)[:, None] + allp[None, :, 1] * jnp.cos(head)[:, None]
+    f = pts[None, :, 0] * jnp.cos(head)[:, None] + pts[None, :, 1] * jnp.sin(head)[:, None]  # [8, N] along
+    lat = -pts[None, :, 0] * jnp.sin(head)[:, None] + pts[None, :, 1] * jnp.cos(head)[:, None]
     along = jnp.clip(f, 0.0, s)
     dist = jnp.sqrt((f - along) ** 2 + lat ** 2)
     return jnp.min(jnp.where(ok[None, :] & (f > 0.0), dist, jnp.inf), axis=1) - r
 
 
-def explore_action(z: jax.Array, params, cfg: QMDPConfig = QMDPConfig(), walls: bool = False) -> jax.Array:
+def explore_action(z: jax.Array, params, cfg: QMDPConfig = QMDPConfig(), walls: bool = False,
+                   extra_blocked: jax.Array | None = None) -> jax.Array:
     """The action whose swept path of ``explore_steps`` steps from the sensed points is the most open,
     among those the shield lets through (B only when every forward action is shielded; ties: the
     smallest turn, then the lowest index). ``walls``: both clearances from ``wall_clearance`` (the
-    walls between adjacent hits too; ``particle_action``'s shield), else ``world.step_clearance``."""
+    walls between adjacent hits too; ``particle_action``'s shield), else ``world.step_clearance``;
+    ``extra_blocked`` [8]: actions shielded besides (``particle_action``'s)."""
     if walls:
         thr = params.d_col + cfg.clearance_margin * params.step_length
         clear = wall_clearance(z, params, cfg.explore_steps)
         shield = jnp.where(wall_clearance(z, params) <= thr, cfg.shield_penalty, 0.0)
     else:
         clear, shield = world.step_clearance(z, params, cfg.explore_steps), shield_cost(z, params, cfg)
+    if extra_blocked is not None:
+        shield = shield + jnp.where(extra_blocked, cfg.shield_penalty, 0.0)
     clear = jnp.minimum(clear, 2.0 * params.max_range)  # [8], inf = open
     back = jnp.zeros((NUM_ACTIONS,)).at[ACTION_B].set(0.5 * cfg.shield_penalty)
     score = shield + back - clear + 1e-3 * jnp.abs(world.TURNS)
