@@ -856,21 +856,25 @@ class Localizer:
         idx = systematic_resample(k_res, w, n)
         return Particles(pos=pos[idx], theta=theta[idx], weight=jnp.full((n,), 1.0 / n, jnp.float32))
 
-    def pf_step(self, key: jax.Array, model: PoseModel, p: Particles, action: jax.Array, z: jax.Array) -> Particles:
+    def pf_step(self, key: jax.Array, model: PoseModel, p: Particles, action: jax.Array, z: jax.Array,
+                distrust=None) -> Particles:
         """One step of Monte Carlo localization: move (T sampled), reweight (Z), resample; with
         ``inject_pool`` and ``p_kidnap`` > 0, the kidnap term driven by the readings
-        (``pf_step_injected``)."""
+        (``pf_step_injected``; ``distrust``: see there)."""
         if self.cfg.inject_pool > 0 and self.cfg.p_kidnap > 0.0:
-            return self.pf_step_injected(key, model, p, action, z)
+            return self.pf_step_injected(key, model, p, action, z, distrust)
         k_move, k_res = jax.random.split(key)
         return self.resample(k_res, self.reweight(model, self.move_particles(k_move, model, p, action), z))
 
     def pf_step_injected(self, key: jax.Array, model: PoseModel, p: Particles, action: jax.Array,
-                         z: jax.Array) -> Particles:
+                         z: jax.Array, distrust=None) -> Particles:
         """A step of Monte Carlo localization whose kidnap term is carried by poses drawn by the
         readings (``LocalizationConfig.inject_pool``): weights (1 - p) w_i Z(x_i)^β for the moved
         particles and p mean_pool(Z^β) / K for each of K pool poses drawn ∝ Z^β (β = 1, or the
-        ``min_ess`` tempering of the moved particles), then systematic resampling of the P + K to P."""
+        ``min_ess`` tempering of the moved particles), then systematic resampling of the P + K to P.
+        p: the config's ``p_kidnap``, or ``p_kidnap_localized`` once the belief is localized, unless
+        ``distrust`` (a bool scalar, traced or not) is true: then ``p_kidnap`` (an acting rule that has
+        found the estimate wrong, ``planners.localized``)."""
         cfg = self.cfg
         n, m = p.weight.shape[0], int(cfg.inject_pool)
         k_inj = int(cfg.inject_count) or max(1, m // 8)
@@ -885,6 +889,8 @@ class Localizer:
         if cfg.p_kidnap_localized is not None:
             p_kid = jnp.where(particle_localized(p, model.free.shape, self.cell, cfg.localized_radius,
                                                  cfg.localized_mass), cfg.p_kidnap_localized, cfg.p_kidnap)
+            if distrust is not None:
+                p_kid = jnp.where(distrust, cfg.p_kidnap, p_kid)
         w, pool_w = injection_weights(moved.weight, ll, llp, p_kid, k_inj, beta)
         sel = systematic_resample(k_sel, pool_w, k_inj)
         idx = systematic_resample(k_res, w, n)

@@ -651,6 +651,37 @@ def test_readings_driven_kidnap_term_recovers_a_lost_cloud():
     assert near > 0.5, near
 
 
+def test_distrust_sets_the_unlocalized_kidnap_term():
+    """``pf_step(..., distrust)``: on a localized cloud (every particle at one pose) a step with
+    distrust true equals, key for key, the step of a filter without ``p_kidnap_localized`` (the kidnap
+    probability p_kidnap throughout); distrust false equals the plain step (p_kidnap_localized), and
+    the two differ (the likelihood field with σ = 3 m scores the wrong cloud only a little below the
+    readings' poses: with p_kidnap_localized ~ 0 the cloud stays whole, with p_kidnap a share of
+    its particles is replaced)."""
+    from jaxnav.localization import Particles
+
+    params = EnvParams(max_range=6.0)
+    kw = dict(n_headings=36, sensor_model="field", sigma_min=3.0, p_kidnap=0.3, inject_pool=256, inject_count=64)
+    loc = Localizer(params, LocalizationConfig(p_kidnap_localized=1e-12, **kw))
+    flat = Localizer(params, LocalizationConfig(**kw))
+    m = map_from_grid(ASYM, (0.5, 0.5), (9.5, 7.5), max_boxes=8)
+    model = jax.jit(lambda mm: loc.model(mm, histogram=False))(m)
+    n = 200
+    cloud = Particles(pos=jnp.tile(jnp.array([[1.5, 6.5]], jnp.float32), (n, 1)), theta=jnp.full((n,), 1.5),
+                      weight=jnp.full((n,), 1.0 / n, jnp.float32))
+    pos, theta = _motion(jax.random.PRNGKey(0), jnp.array([6.5, 1.5]), jnp.float32(0.0), jnp.int32(0), params)  # the cloud is wrong
+    z = _sense(jax.random.PRNGKey(0), pos, theta, m, params)
+    key, a = jax.random.PRNGKey(3), jnp.int32(0)
+    step = lambda lz, d: jax.jit(lz.pf_step)(key, model, cloud, a, z, d)
+    got_t, ref_t = step(loc, jnp.bool_(True)), step(flat, None)
+    got_f, ref_f = step(loc, jnp.bool_(False)), step(loc, None)
+    for got, ref in ((got_t, ref_t), (got_f, ref_f)):
+        np.testing.assert_allclose(np.asarray(got.pos), np.asarray(ref.pos), atol=1e-6)
+    moved = cloud.pos[0] + jnp.array([jnp.cos(cloud.theta[0]), jnp.sin(cloud.theta[0])]) * params.step_length
+    off = lambda p: int(jnp.sum(jnp.linalg.norm(p.pos - moved, axis=-1) > 1.0))  # injected poses, not the cloud
+    assert off(got_f) == 0 and off(got_t) > n // 10, (off(got_f), off(got_t))
+
+
 def test_pose_q_equals_q_table_and_particle_action():
     """``qmdp.pose_q`` of a state's representative pose (robot grown by the same slack) equals
     ``q_table``'s entry; ``particle_action`` (rule "mode") of a cloud at one pose equals

@@ -200,7 +200,9 @@ class PFNavEnv(EnvWrapper):
             es = es.replace(pos=jnp.where(kid, state.kid_pos, es.pos), theta=jnp.where(kid, state.kid_theta, es.theta))
         obs, es2, reward, term, trunc, info = self.env.step_env(k_env, es, action, params)
         z = self._z(obs, params)
-        parts = self.loc.pf_step(k_pf, state.model, state.parts, action, z)
+        # While the progress monitor distrusts the estimate, the kidnap term is the unlocalized one (the
+        # belief may sit in another hall that the readings cannot refute: only injected poses get it out).
+        parts = self.loc.pf_step(k_pf, state.model, state.parts, action, z, state.calm > 0)
         pts, ok = ray_points(z, params)
         mem = jnp.concatenate([pts, carry_points(state.mem, action, params)[:-9]])
         mem_ok = jnp.concatenate([ok, state.mem_ok[:-9]])
