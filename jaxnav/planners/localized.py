@@ -28,7 +28,8 @@ miss the end face of a wall that lies between them, and every collision of the w
 rooms and halls was such a face; a progress monitor (``PFNavEnv._monitor``) makes the robot explore
 when the cost-to-go at the estimate has not fallen for ``STALL_STEPS`` steps (a wrong estimate in
 the open, where every reading is R and agrees with any open pose, kept robots circling on another
-place's plan until the episode timed out).
+place's plan until the episode timed out), and while it explores so the filter's kidnap term is the
+unlocalized one (``Localizer.pf_step``'s ``distrust``).
 
 Episodes do not auto-reset: a robot whose episode ended stays frozen (its filter too), which is
 what ``evaluation.rollout`` counts (each robot's first episode); the belief is not rebuilt every
