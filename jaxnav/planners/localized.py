@@ -303,7 +303,7 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
     def one(o, s):
         v = s.v[jnp.clip(s.leg, 0, s.v.shape[0] - 1)]
         z = o[:params.num_rays] * params.max_range
-        mb = memory_blocked(s, params, cfg) if use_memory else jnp.zeros((8,), bool)
+        mb = memory_blocked(s, params, cfg) if use_memory else jnp.zeros((NUM_ACTIONS,), bool)
         if wedges:
             mb = mb | wedge_blocked(z, params, cfg)
         a = particle_action(params, s.map, v, s.parts, z, cfg, samples, extra_blocked=mb)
