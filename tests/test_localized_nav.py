@@ -240,3 +240,48 @@ def test_the_progress_monitor_distrusts_an_estimate_that_makes_no_progress(nav):
                           weight=s.parts.weight)
         s = s.replace(**mon(s, parts))
         assert int(s.calm) == 0
+
+
+def test_heading_concentration_against_numpy():
+    """The weighted mean resultant length of the headings within 2 m of a position, computed in
+    NumPy: 1 for equal headings, ~0 for opposite ones of equal weight, particles farther away ignored;
+    and the gate: a belief whose headings are spread makes the policy explore."""
+    rng = np.random.default_rng(1)
+    n = 64
+    pos = rng.uniform(0, 4, (n, 2)).astype(np.float32)
+    theta = rng.uniform(-np.pi, np.pi, n).astype(np.float32)
+    w = rng.uniform(0.1, 1.0, n).astype(np.float32)
+    w /= w.sum()
+    centre = np.array([2.0, 2.0], np.float32)
+    near = np.sum((pos - centre) ** 2, axis=1) <= 4.0
+    ref = np.hypot(np.sum(w[near] * np.cos(theta[near])), np.sum(w[near] * np.sin(theta[near]))) / w[near].sum()
+    got = localized.heading_concentration(Particles(pos=jnp.asarray(pos), theta=jnp.asarray(theta), weight=jnp.asarray(w)),
+                                          jnp.asarray(centre))
+    np.testing.assert_allclose(float(got), ref, rtol=1e-5)
+    same = Particles(pos=jnp.asarray(pos), theta=jnp.full((n,), 0.3), weight=jnp.asarray(w))
+    assert abs(float(localized.heading_concentration(same, jnp.asarray(centre))) - 1.0) < 1e-5
+    opposite = Particles(pos=jnp.full((n, 2), 2.0), theta=jnp.where(jnp.arange(n) % 2 == 0, 0.0, np.pi),
+                         weight=jnp.full((n,), 1.0 / n))
+    assert float(localized.heading_concentration(opposite, jnp.asarray(centre))) < 1e-5
+
+
+def test_a_belief_without_a_heading_explores(nav):
+    """All particles at the true position but with headings spread around the circle: the estimate's
+    heading means nothing, so the robot explores (``wall_explore_action`` with the same shield) where
+    the policy without the heading gate acts on the estimate's plan (8 held-out starts; those where
+    the two actions differ decide)."""
+    env, params, penv, _, _, reset = nav
+    obs, st = reset(evaluation.heldout_keys(0, 8), params)
+    n = st.parts.pos.shape[1]
+    spread = st.replace(parts=Particles(pos=jnp.broadcast_to(st.env.pos[:, None, :], (8, n, 2)),
+                                        theta=jnp.broadcast_to(jnp.linspace(-np.pi, np.pi, n, endpoint=False), (8, n)),
+                                        weight=jnp.full((8, n), 1.0 / n, jnp.float32)))
+    cfg = QMDPConfig(rule="mode")
+    gated = jax.jit(localized.make_policy(penv, params, "mode", agree_tol=None, monitor=False))
+    ungated = jax.jit(localized.make_policy(penv, params, "mode", agree_tol=None, monitor=False, min_heading_conc=0.0))
+    explore = jax.jit(jax.vmap(lambda o, s: localized.wall_explore_action(
+        o[:9] * params.max_range, params, cfg, 2.0,
+        localized.memory_blocked(s, params, cfg) | localized.wedge_blocked(o[:9] * params.max_range, params, cfg))))
+    a_g, a_u, a_e = (np.asarray(f(obs, spread)) for f in (gated, ungated, explore))
+    np.testing.assert_array_equal(a_g, a_e)
+    assert (a_u != a_e).sum() >= 2, (a_u, a_e)  # the gate decided somewhere

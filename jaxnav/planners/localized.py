@@ -29,7 +29,10 @@ rooms and halls was such a face; a progress monitor (``PFNavEnv._monitor``) make
 when the cost-to-go at the estimate has not fallen for ``STALL_STEPS`` steps (a wrong estimate in
 the open, where every reading is R and agrees with any open pose, kept robots circling on another
 place's plan until the episode timed out), and while it explores so the filter's kidnap term is the
-unlocalized one (``Localizer.pf_step``'s ``distrust``).
+unlocalized one (``Localizer.pf_step``'s ``distrust``). The robot also acts on the estimate only
+when the headings of the particles around it agree (``heading_concentration`` >=
+``MIN_HEADING_CONC``): in the open, readings all R fix no heading, and the plan of a position with
+no heading turned the robot in circles.
 
 Episodes do not auto-reset: a robot whose episode ended stays frozen (its filter too), which is
 what ``evaluation.rollout`` counts (each robot's first episode); the belief is not rebuilt every
@@ -57,6 +60,7 @@ MEMORY_STEPS = 8  # steps of ray end points the shield remembers (PFNavState.mem
 MEMORY_INFLATE = 0.25  # m: a remembered hit stands for a surface around it (memory_blocked)
 STALL_STEPS = 50  # steps without progress on the estimate's plan before the estimate is distrusted
 STALL_EXPLORE = 40  # steps of exploring along the walls that a stall orders
+MIN_HEADING_CONC = 0.9  # act on the estimate only when its headings agree this well
 PRIORS = ("uniform", "known")
 
 
@@ -226,6 +230,17 @@ def memory_blocked(state: PFNavState, params: EnvParams, cfg: QMDPConfig) -> jax
     return points_clearance(state.mem, state.mem_ok, params) <= thr
 
 
+def heading_concentration(parts: Particles, pos: jax.Array, radius: float = 2.0) -> jax.Array:
+    """The mean resultant length (0: headings uniform, 1: all equal) of the headings of the particles
+    within ``radius`` m of ``pos``, weighted: how well the belief knows the heading where it puts the
+    robot. Readings that are all R fix neither position nor heading; a position cluster can form
+    there (the uniform prior's pool scored on nothing) while its headings stay spread."""
+    near = jnp.sum((parts.pos - pos) ** 2, axis=-1) <= radius * radius
+    w = jnp.where(near, parts.weight, 0.0)
+    total = jnp.maximum(jnp.sum(w), 1e-30)
+    return jnp.hypot(jnp.sum(w * jnp.cos(parts.theta)), jnp.sum(w * jnp.sin(parts.theta))) / total
+
+
 def wedge_blocked(z: jax.Array, params: EnvParams, cfg: QMDPConfig) -> jax.Array:
     """bool [8]: the actions whose swept step comes within d_col + margin of ``wedge_points``."""
     pts, ok = wedge_points(z, params)
@@ -273,7 +288,7 @@ def wall_explore_action(z: jax.Array, params: EnvParams, cfg: QMDPConfig, keep: 
 
 def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: int = 256, agree_tol: float | None = 0.5,
                 agree_rays: int = 7, explore: str = "walls", keep: float = 2.0, use_memory: bool = True,
-                monitor: bool = True, wedges: bool = True):
+                monitor: bool = True, wedges: bool = True, min_heading_conc: float = MIN_HEADING_CONC):
     """``policy(obs [N, ...], state [N]) -> actions [N]``: ``qmdp.particle_action`` on each robot's
     belief with the cost-to-go of its current leg (rules in the module docstring).
 
@@ -287,7 +302,9 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
 
     ``use_memory`` / ``wedges``: the shield's remembered ray end points (``memory_blocked``) and the
     wedges between rays (``wedge_blocked``), for every action the robot takes; ``monitor``: explore
-    while the progress monitor distrusts the estimate (``PFNavState.calm`` > 0).
+    while the progress monitor distrusts the estimate (``PFNavState.calm`` > 0); ``min_heading_conc``:
+    explore while the particles within 2 m of the estimate have a heading concentration below it
+    (0: off).
 
     ``explore``: ``"walls"`` (``wall_explore_action`` with ``keep`` m) or ``"open"``
     (``qmdp.explore_action``, the benchmark's rule). Measured on 32 held-out maps a family, 4,096
@@ -313,6 +330,9 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
         fallback = (wall_explore_action(z, params, cfg, keep, mb) if explore == "walls"
                     else explore_action(z, params, cfg, walls=True, extra_blocked=mb))
         trust = s.calm == 0 if monitor else jnp.bool_(True)
+        if min_heading_conc > 0:
+            pos, _ = particle_estimate(s.parts, v.shape, res)
+            trust = trust & (heading_concentration(s.parts, pos) >= min_heading_conc)
         if agree_tol is not None:
             pos, theta = particle_estimate(s.parts, v.shape, res)
             trust = trust & (jnp.sum(jnp.abs(env.loc.expected_readings(s.map, pos, theta) - z) <= agree_tol) >= agree_rays)
