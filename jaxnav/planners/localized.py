@@ -216,9 +216,8 @@ class PFNavEnv(EnvWrapper):
         kept = {"env": state.env, "parts": state.parts, "finished": state.finished, "mem": state.mem,
                 "mem_ok": state.mem_ok, "est": state.est, "best": state.best, "stall": state.stall, "calm": state.calm}
         state = state.replace(**tree_select(state.finished, kept, moved))
-        est, _ = particle_estimate(state.parts, state.v.shape[1:], float(params.resolution))
         info = dict(info, final_observation=obs, final_pos=state.env.pos, final_theta=state.env.theta,
-                    est_error=jnp.linalg.norm(est - state.env.pos))
+                    est_error=jnp.linalg.norm(state.est - state.env.pos))  # the monitor's estimate of these particles
         return obs, state, reward, term, trunc, info
 
 
@@ -324,17 +323,16 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
         if wedges:
             mb = mb | wedge_blocked(z, params, cfg)
         a = particle_action(params, s.map, v, s.parts, z, cfg, samples, extra_blocked=mb)
-        if explore == "walls":
-            localized = particle_localized(s.parts, v.shape, res, cfg.explore_spread, cfg.localized_mass)
-            a = jnp.where(localized, a, wall_explore_action(z, params, cfg, keep, mb))
         fallback = (wall_explore_action(z, params, cfg, keep, mb) if explore == "walls"
                     else explore_action(z, params, cfg, walls=True, extra_blocked=mb))
+        if explore == "walls":
+            localized = particle_localized(s.parts, v.shape, res, cfg.explore_spread, cfg.localized_mass)
+            a = jnp.where(localized, a, fallback)
         trust = s.calm == 0 if monitor else jnp.bool_(True)
+        pos, theta = particle_estimate(s.parts, v.shape, res)
         if min_heading_conc > 0:
-            pos, _ = particle_estimate(s.parts, v.shape, res)
             trust = trust & (heading_concentration(s.parts, pos) >= min_heading_conc)
         if agree_tol is not None:
-            pos, theta = particle_estimate(s.parts, v.shape, res)
             trust = trust & (jnp.sum(jnp.abs(env.loc.expected_readings(s.map, pos, theta) - z) <= agree_tol) >= agree_rays)
         return jnp.where(trust, a, fallback)
 
