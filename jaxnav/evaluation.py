@@ -84,8 +84,26 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
     zero_b = jnp.zeros((n,), bool)
     out0 = {"success": zero_b, "collision": zero_b, "timeout": zero_b, "path_length": zero_f, "energy": zero_f,
             "steps": jnp.zeros((n,), jnp.int32), "return": zero_f}
-    (obs, state_end, fin, out, _), (traj, trans) = jax.lax.scan(body, (obs, state, zero_b, out0, state.pos[:record]),
-                                                                jax.random.split(key, max_steps))
+    keys = jax.random.split(key, max_steps)
+    carry0 = (obs, state, zero_b, out0, state.pos[:record])
+    if transitions:
+        (obs, state_end, fin, out, _), (traj, trans) = jax.lax.scan(body, carry0, keys)
+    else:
+        # Stop once every robot's first episode has ended: the steps after it change nothing that is
+        # returned (outputs and recorded poses are frozen), so this equals the scan over max_steps
+        # bit for bit; a batch with a robot that times out still runs all max_steps.
+        def cond(c):
+            return (c[0] < max_steps) & ~jnp.all(c[1][2])
+
+        def step(c):
+            i, carry, buf = c
+            carry, (pos, _) = body(carry, keys[i])
+            return i + 1, carry, jax.lax.dynamic_update_index_in_dim(buf, pos, i, 0)
+
+        buf0 = jnp.zeros((max_steps,) + state.pos[:record].shape, state.pos.dtype)
+        i_end, (obs, state_end, fin, out, last), buf = jax.lax.while_loop(cond, step, (jnp.int32(0), carry0, buf0))
+        after = jnp.arange(max_steps)[:, None, None] >= i_end
+        traj, trans = jnp.where(after, last[None], buf), None
     traj = jnp.concatenate([state.pos[None, :record], traj], axis=0).transpose(1, 0, 2)
     out["finished"] = fin
     return (out, traj, trans) if transitions else (out, traj)

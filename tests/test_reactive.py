@@ -56,10 +56,22 @@ def rolled():
     def run(maps, discs, thetas):
         obs, state = jax.vmap(env.reset_episode, in_axes=(0, 0, 0, 0, None))(
             jax.random.split(jax.random.key(0), n), maps, discs, thetas, params)
-        return evaluation.rollout(env, params, policy, obs, state, jax.random.key(1), params.max_steps, record=n)
+        early = evaluation.rollout(env, params, policy, obs, state, jax.random.key(1), params.max_steps, record=n)
+        full = evaluation.rollout(env, params, policy, obs, state, jax.random.key(1), params.max_steps, record=n,
+                                  transitions=True)[:2]  # the scan over all max_steps
+        return early, full
 
-    out, traj = jax.tree.map(np.asarray, run(stacked, discs, jnp.asarray(thetas, jnp.float32)))
-    return dict(params=params, out=out, traj=traj, maps=maps)
+    (out, traj), full = jax.tree.map(np.asarray, run(stacked, discs, jnp.asarray(thetas, jnp.float32)))
+    return dict(params=params, out=out, traj=traj, maps=maps, full=full)
+
+
+def test_rollout_stops_early_without_changing_its_outputs(rolled):
+    """``rollout`` leaves its loop once every first episode has ended: outcomes and recorded poses
+    (frozen to the end pose up to max_steps) equal the scan over all max_steps bit for bit."""
+    out, traj = rolled["full"]
+    assert rolled["out"]["steps"].max() < rolled["params"].max_steps  # every episode ends early here
+    assert helpers.tree_equal(rolled["out"], out)
+    np.testing.assert_array_equal(rolled["traj"], traj)
 
 
 def _path(rolled, i):

@@ -16,7 +16,9 @@ optionally ``env_steps_per_update`` (default ``n_envs``), for the metrics rows' 
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
+import json
 import os
 import shutil
 import signal
@@ -101,6 +103,29 @@ class Layout:
         self.init = jax.jit(algo.init, out_shardings=sh)
         self.run = jax.jit(algo.run, static_argnums=1, out_shardings=(sh, None))
         self.refresh = jax.jit(algo.refresh_maps, out_shardings=sh)
+
+
+_COMPILED: collections.OrderedDict = collections.OrderedDict()
+_COMPILED_KEEP = 2  # (learner, layout) pairs kept: their executables stay in memory
+
+
+def learner_and_layout(algo_name: str, config: dict, devices="all"):
+    """The learner of ``(algo_name, config)`` and its ``Layout`` on ``devices``, shared with the last
+    ``train`` calls of this process that had the same full config (defaults filled in) and devices: a
+    resume or a second seed in the same process then runs the executables already compiled (XLA compile
+    is most of a short run's wall time on the CPU) instead of tracing and compiling them again. The
+    learner is a pure function of its config and the jitted functions take the state as an argument,
+    so sharing changes no result."""
+    algo = make_algo(algo_name, config)
+    key = (algo_name, json.dumps(dataclasses.asdict(algo.config), sort_keys=True, default=repr), repr(devices))
+    if key in _COMPILED:
+        _COMPILED.move_to_end(key)
+        return _COMPILED[key]
+    pair = (algo, Layout(algo, devices))
+    _COMPILED[key] = pair
+    while len(_COMPILED) > _COMPILED_KEEP:
+        _COMPILED.popitem(last=False)
+    return pair
 
 
 def _finished(algo, rs) -> bool:
@@ -249,13 +274,13 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
     if resume:
         algo_name, config, seed, saved_chunk = _load_run_config(run_dir)
         chunk = saved_chunk or chunk
-    algo = make_algo(algo_name, config)
+    algo, layout = learner_and_layout(algo_name, config, devices)
     cfg = algo.config
     primary = sharding.is_primary()
     lock, created = _take_run_folder(run_dir, resume, overwrite) if primary else (None, False)
     try:
         return _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, chunk, checkpoint_every,
-                             resume, progress, stop_after, plots, devices, fallback, primary, log)
+                             resume, progress, stop_after, plots, layout, fallback, primary, log)
     finally:
         if lock is not None:
             lock.release()
@@ -264,8 +289,7 @@ def train(run_dir, algo_name: str, config: dict, seed: int, chunk: int = 250, ch
 
 
 def _train_locked(run_dir, ckpt_dir, metrics_path, algo_name, algo, cfg, seed, chunk, checkpoint_every, resume,
-                  progress, stop_after, plots, devices, fallback, primary, log="none"):
-    layout = Layout(algo, devices)
+                  progress, stop_after, plots, layout, fallback, primary, log="none"):
     meta_base = {"algo": algo_name, "config": dataclasses.asdict(cfg), "seed": seed, "n_devices": layout.n}
     run_fn, refresh_fn = layout.run, layout.refresh
     per_update = env_steps_per_update(algo)
