@@ -25,7 +25,7 @@ def main(argv=None):
                    help="belief: the belief planner's path lengths instead of L8")
     p.add_argument("--cap", type=float, default=3.0, help="--planner belief: episodes of up to cap x max_steps")
     p.add_argument("--batch", type=int, default=1000, help="--planner belief: maps per jitted batch")
-    p.add_argument("--quick", action="store_true", help="smoke test: 4 maps of traps")
+    p.add_argument("--quick", action="store_true", help="smoke test: 4 maps of traps (or of --profiles)")
     p.add_argument("--save", action="store_true", help="--planner belief: write benchmarks/results/<name>_<device>.md/.json")
     p.add_argument("--name", default="belief_path_stats")
     args = p.parse_args(argv)
@@ -35,7 +35,7 @@ def main(argv=None):
     from jaxnav.registry import PROFILES
 
     if args.quick:
-        args.maps, args.profiles = 4, ["traps"]
+        args.maps, args.profiles = 4, args.profiles or ["traps"]
     names = args.profiles or [k for k in PROFILES if k.split("-")[0] in ("rooms", "traps", "serpentine", "clutter")]
     rows = []
     for name in names:
@@ -66,7 +66,7 @@ def belief_paths(args):
     from jaxnav import belief, evaluation
     from jaxnav.planners import belief_planner
     if args.quick:
-        args.maps, args.profiles, args.cap = 4, ["traps"], 1.0
+        args.maps, args.profiles, args.cap = 4, args.profiles or ["traps"], 1.0
     from benchmarks.generalization import FAMILIES
 
     names = args.profiles or list(FAMILIES)  # every family the generalization benchmark evaluates

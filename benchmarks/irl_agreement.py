@@ -2,9 +2,9 @@
 reward agrees with the expert's action on >= 95% of visited states of held-out maps).
 
 For each setting (maps demonstrated x gradient steps, with and without the reward's move feature
-``move_length``), ``train.py --algo maxent_irl``'s learner is trained from the same key; then on its
-own maps and on ``--heldout`` other maps of the profile (drawn from another key, expert paths from
-every free cell) it reports two agreements (``MaxEntIRL.agreement``):
+``move_length``; ``--move-feature`` keeps one), ``train.py --algo maxent_irl``'s learner is trained
+from the same key; then on its own maps and on ``--heldout`` other maps of the profile (drawn from
+another key, expert paths from every free cell) it reports two agreements (``MaxEntIRL.agreement``):
 
 - **expert ties**: the learned reward's optimal move is one of the expert's optimal moves (the
   shortest-path expert is indifferent among them; octile paths tie often);
@@ -12,6 +12,7 @@ every free cell) it reports two agreements (``MaxEntIRL.agreement``):
 
     python -m benchmarks.irl_agreement                 # the table in benchmarks/results/
     python -m benchmarks.irl_agreement --quick         # smoke test, no files
+    python -m benchmarks.irl_agreement --quick --move-feature yes   # the same, one row (with the move feature)
 """
 from __future__ import annotations
 
@@ -29,6 +30,8 @@ def parse_args(argv=None):
     p.add_argument("--heldout", type=int, default=32, help="held-out maps the agreement is also measured on")
     p.add_argument("--settings", nargs="+", default=None, metavar="MAPSxSTEPS",
                    help="e.g. 8x100 32x300 (default: " + " ".join(f"{a}x{b}" for a, b in SETTINGS) + ")")
+    p.add_argument("--move-feature", choices=("both", "yes", "no"), default="both",
+                   help="train with the move feature, without it, or both (one row each)")
     common.add_output_args(p, "irl_agreement", "two maps, 5 steps, one setting")
     a = p.parse_args(argv)
     a.settings = [tuple(int(x) for x in s.split("x")) for s in a.settings] if a.settings else list(SETTINGS)
@@ -46,17 +49,20 @@ def main(argv=None) -> int:
 
     rows = []
     for n_maps, steps in args.settings:
-        for move in (True, False):
+        for move in {"both": (True, False), "yes": (True,), "no": (False,)}[args.move_feature]:
             algo = make_learner("maxent_irl", dict(env=args.env, n_envs=n_maps, num_updates=steps, move_feature=move))
+            # Jitted, not op by op: an eager call compiles each of its operations (hundreds) on its own.
+            agreements = jax.jit(lambda w, m, algo=algo: (algo.agreement(w, m), algo.agreement(w, m, "exact")))
             t0 = time.time()
-            rs = algo.init(jax.random.PRNGKey(0))
+            rs = jax.jit(algo.init)(jax.random.PRNGKey(0))
             rs, _ = jax.jit(lambda r, algo=algo, steps=steps: run_chunks(algo, r, steps))(rs)
             w = jax.block_until_ready(rs.params)
             wall = time.time() - t0
-            other = algo.mdps(jax.random.PRNGKey(123))
+            other = jax.jit(algo.mdps)(jax.random.PRNGKey(123))
+            (train_ties, train_exact), (heldout_ties, heldout_exact) = agreements(w, rs.mdps), agreements(w, other)
             row = {"env": args.env, "maps": n_maps, "steps": steps, "move_feature": move,
-                   "train_ties": float(algo.agreement(w, rs.mdps)), "train_exact": float(algo.agreement(w, rs.mdps, "exact")),
-                   "heldout_ties": float(algo.agreement(w, other)), "heldout_exact": float(algo.agreement(w, other, "exact")),
+                   "train_ties": float(train_ties), "train_exact": float(train_exact),
+                   "heldout_ties": float(heldout_ties), "heldout_exact": float(heldout_exact),
                    "w": [round(float(x), 3) for x in w], "train_wall_s": round(wall, 1)}
             rows.append(row)
             print(f"{n_maps:3d} maps x {steps:5d} steps  move feature {str(move):5s}  agreement (expert ties / exact): "

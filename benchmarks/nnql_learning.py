@@ -57,7 +57,12 @@ def main(argv=None):
     algo = make_learner("nnql", cfg)
     env, params = algo.env, algo.env_params
 
-    eval_fn = jax.jit(lambda p, keys: common.heldout_episodes(env, params, keys, lambda o, s: algo.policy(p))[0])
+    def episodes(p, keys):
+        """Held-out greedy outcomes and the maps they ran on (for L*)."""
+        out, st = common.heldout_episodes(env, params, keys, lambda o, s: algo.policy(p))
+        return out, st.map
+
+    eval_fn = jax.jit(episodes)
     curve_keys = evaluation.heldout_keys(args.seed, args.curve_maps)
     final_keys = evaluation.heldout_keys(args.seed, args.final_maps)
 
@@ -87,7 +92,7 @@ def main(argv=None):
         if int(rs.episodes) < 500 and length == 10:
             continue
         te = time.time()
-        out = jax.tree.map(np.asarray, eval_fn(rs.params, curve_keys))
+        out = jax.tree.map(np.asarray, eval_fn(rs.params, curve_keys)[0])
         eval_time += time.time() - te
         row = {"update": update, "env_steps": update * cfg.n_envs, "episodes": int(rs.episodes),
                "train_wall_s": round(train_time, 2), "wall_s_since_start_excl_eval": round(time.time() - t0 - eval_time, 2),
@@ -97,15 +102,15 @@ def main(argv=None):
         if after500 is None:
             after500 = row
         if reached is None and row["greedy_success"] >= args.target:
-            full = jax.tree.map(np.asarray, eval_fn(rs.params, final_keys))
+            full = jax.tree.map(np.asarray, eval_fn(rs.params, final_keys)[0])
             if full["success"].mean() >= args.target:
                 reached = dict(row, confirmed_success=float(full["success"].mean()),
                                confirmed_collision=float(full["collision"].mean()))
     total_wall = time.time() - t0 - eval_time
-    # Final held-out evaluation with SPL.
-    obs, st = jax.vmap(env.reset, in_axes=(0, None))(final_keys, params)
-    out = jax.tree.map(np.asarray, eval_fn(rs.params, final_keys))
-    l_opt = common.optimal_lengths(params)(st.map)
+    # Final held-out evaluation with SPL (L* of the maps the episodes reset: no reset op by op).
+    out, maps = eval_fn(rs.params, final_keys)
+    out = jax.tree.map(np.asarray, out)
+    l_opt = common.optimal_lengths(params)(maps)
     final = evaluation.summarize(out, np.asarray(l_opt))
     summary = {
         "config": dataclasses.asdict(cfg),

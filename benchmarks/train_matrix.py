@@ -8,7 +8,8 @@ heat map of success (and SPL) are saved. Training runs go to ``--runs-dir`` and 
 their last checkpoint is there (``--retrain`` trains again).
 
     python -m benchmarks.train_matrix                       # defaults below (CPU: ~1 h)
-    python -m benchmarks.train_matrix --quick               # smoke test: small, toy training, no files
+    python -m benchmarks.train_matrix --quick               # smoke test: small, one update step, no files
+    python -m benchmarks.train_matrix --quick --train scene:scenes/tiny.txt --test scene:scenes/tiny.txt  # fixed scene
 
 The training budget is one knob for all cells (``--n-envs`` x ``--num-updates``): the matrix compares
 what each observation learns from a family at equal cost, not each learner at its best.
@@ -29,15 +30,18 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.train_matrix",
                                 description="NNQL trained on one family, evaluated on every family.")
     p.add_argument("--obs", nargs="+", default=["reactive", "guided"], choices=["reactive", "guided"])
-    p.add_argument("--train", nargs="+", default=list(TRAIN), help="training families (profiles)")
-    p.add_argument("--test", nargs="+", default=list(TEST), help="test families (profiles)")
+    p.add_argument("--train", nargs="+", default=None,
+                   help=f"training families (profiles; default {' '.join(TRAIN)}; --quick: small)")
+    p.add_argument("--test", nargs="+", default=None,
+                   help=f"test families (profiles; default {' '.join(TEST)}; --quick: small)")
     p.add_argument("--maps", type=int, default=50, help="held-out maps per test family")
     p.add_argument("--n-envs", type=int, default=512)
     p.add_argument("--num-updates", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--runs-dir", type=Path, default=Path("runs/train_matrix"))
     p.add_argument("--retrain", action="store_true", help="train again even where a finished run exists")
-    common.add_output_args(p, "train_matrix", "smoke test: small profile, 2 maps, toy training, no files unless --save")
+    common.add_output_args(p, "train_matrix", "smoke test: small profile (unless --train / --test), 2 maps, toy "
+                                              "training (16 robots, one update step), no files unless --save")
     return p.parse_args(argv)
 
 
@@ -108,7 +112,10 @@ def heat_map(rows, obs_list, train, test, path: Path) -> None:
 def main(argv=None):
     args = parse_args(argv)
     if args.quick:
-        args.train, args.test, args.maps, args.n_envs, args.num_updates = ["small"], ["small"], 2, 16, 4
+        # One update step: one chunk and no map refresh, so the toy training compiles the least.
+        args.train, args.test = args.train or ["small"], args.test or ["small"]
+        args.maps, args.n_envs, args.num_updates = 2, 16, 1
+    args.train, args.test = args.train or list(TRAIN), args.test or list(TEST)
     from jaxnav import evaluation
     from benchmarks.generalization import learner_result
 

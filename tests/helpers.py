@@ -245,3 +245,17 @@ def eval_module(monkeypatch):
     monkeypatch.setitem(sys.modules, "eval_script", ev)  # its dataclasses look their module up
     spec.loader.exec_module(ev)
     return ev
+
+
+def train_module(monkeypatch):
+    """train.py (repository root) as a module, for its main(argv) in process (no JAX start-up per run;
+    ``eval_module``'s twin). A module of its own name: its dataclasses look their module up."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("train_script", Path(__file__).resolve().parents[1] / "train.py")
+    tr = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "train_script", tr)
+    spec.loader.exec_module(tr)
+    return tr

@@ -5,8 +5,13 @@ this only keeps a refactor from breaking a script nobody runs in CI, as a moved 
 The scripts run as modules of the ``benchmarks`` package from the repository root
 (``python -m benchmarks.<script>``; here in the pytest process through ``runpy``, as ``-m`` runs
 them, which saves an interpreter start and JAX import per script). peers.py needs the separate
-``bench`` extra (JaxMARL, rejax): only its ``--help`` is checked. Where a ``--quick`` preset compiles
-the same code at several sizes, SMOKE picks one or two (``--n-envs``).
+``bench`` extra (JaxMARL, rejax): only its ``--help`` is checked.
+
+XLA compile time is nearly all of it, so each SMOKE compiles as few programs as still run the script's
+code end to end: one size where a ``--quick`` preset compiles the same code at several (``--n-envs``),
+one learner or method, one update step where more would add a map redraw, and, wherever the script
+draws maps in a jitted program (learners' init and held-out resets), ``TINY``: a fixed 12 x 10 scene,
+which compiles no map generator (the random maps of ``small`` add seconds to every such program).
 """
 import runpy
 import subprocess
@@ -19,29 +24,33 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in ("__init__", "common"))
 
+TINY = "scene:scenes/tiny.txt"  # a fixed scene: no map generator to compile
+
 SMOKE = {
-    "family_stats": ["--quick"],
-    "generalization": ["--quick", "--methods", "belief_planner"],  # thermal: compare_ch6 (thermal_line), eval.py --planner
-    "budget_sweep": ["--quick", "--learners", "nnql", "pso_tune:n_particles=2"],
-    "optimal_check": ["--quick"],
+    "family_stats": ["--quick", "--profiles", "clutter"],  # the quickest generator to compile (traps: ~2x)
+    "generalization": ["--quick", "--methods", "thermal"],  # the cheapest navigator to compile (the belief planner: ~2x)
+    "budget_sweep": ["--quick", "--learners", "pso_tune:n_particles=2"],  # one learner (TINY saves nothing here)
+    "optimal_check": ["--profiles", TINY, "--maps", "4", "--no-save"],
     "large_scene": ["--quick", "--modes", "opaque", "--no-save"],
-    "ablations": ["--env", "small", "--only", "baseline", "--seeds", "2", "--n-envs", "8", "--num-updates", "10",
-                  "--maps", "4", "--no-save"],
-    "nnql_learning": ["--env", "small", "--n-envs", "8", "--num-updates", "20", "--chunk", "10", "--curve-maps", "4",
+    "ablations": ["--env", TINY, "--only", "baseline", "--seeds", "2", "--n-envs", "8", "--num-updates", "1",
+                  "--maps", "4", "--no-save"],  # 1 update: one chunk, no map redraw in the vmapped training
+    "nnql_learning": ["--env", TINY, "--n-envs", "8", "--num-updates", "20", "--chunk", "10", "--curve-maps", "4",
                       "--final-maps", "4", "--no-save"],
-    "thesis_run": ["--seeds", "1", "--rounds", "2", "--bin", "1", "--chunk", "200", "--heldout-maps", "4", "--no-save"],
-    "demonstrations": ["--env", "small", "--episodes", "0", "2", "--demonstrators", "vi", "--n-envs", "4",
-                       "--nnql-updates", "5", "--bc-updates", "5", "--n-maps", "4", "--no-save"],
-    "classical": ["--algos", "qlearning", "--env", "small", "--scale", "0.004", "--n-maps", "4", "--batch", "4",
-                  "--chunk", "4", "--no-save"],  # chunks = the map refreshes (every 4): one compile of run
-    "train_throughput": ["--n-envs", "8", "--steps", "2", "--repeats", "1", "--no-env-only", "--no-save"],
-    "env_throughput": ["--quick", "--profile", "small", "--raycast", "boxes", "--n-envs", "1", "64"],  # not 1024 too
-    "dp_throughput": ["--quick", "--profile", "small", "--planner-maps", "4", "--slip-batch", "1"],
+    "thesis_run": ["--env", TINY, "--seeds", "1", "--rounds", "2", "--bin", "1", "--chunk", "200", "--heldout-maps", "4",
+                   "--no-save"],
+    "demonstrations": ["--env", TINY, "--episodes", "2", "--demonstrators", "vi", "--n-envs", "4",
+                       "--nnql-updates", "5", "--no-bc", "--n-maps", "4", "--no-save"],  # record, seeded NNQL, score
+    "classical": ["--algos", "qlearning", "--env", TINY, "--scale", "0.0004", "--n-maps", "4", "--batch", "4",
+                  "--no-save"],  # 1 update, no map refresh: trainer init + run, one evaluation
+    "train_throughput": ["--n-envs", "8", "--steps", "2", "--repeats", "1", "--no-env-only", "--no-save",
+                         "--variant", f"default:env={TINY}"],
+    "env_throughput": ["--quick", "--profile", TINY, "--raycast", "boxes", "--n-envs", "64"],  # one N: 2 compiles
+    "dp_throughput": ["--quick", "--profile", "small", "--batch-sizes", "8", "--slip-batch", "1"],  # vmapped + B = 1
     "mjx_throughput": ["--quick", "--n-envs", "4"],  # one N: one rollout compile per backend (quick: 4 16)
     "localization": ["--quick", "--rules", "qmdp", "--filters", "--kidnap-at", "5", "--p-kidnap", "0.01"],
     "step_profile": ["--quick"],
-    "irl_agreement": ["--quick"],
-    "train_matrix": ["--quick", "--obs", "reactive", "--retrain"],
+    "irl_agreement": ["--quick", "--move-feature", "yes", "--env", TINY],
+    "train_matrix": ["--quick", "--obs", "reactive", "--retrain", "--train", TINY, "--test", TINY],
     "compare_ch6": ["--maps", "4", "--batch", "4", "--timing-maps", "2", "--methods", "value_iteration", "thermal_line",
                     "--scenarios", "thermal-lines", "--no-save"],
 }

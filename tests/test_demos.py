@@ -17,6 +17,7 @@ from jaxnav.types import SS
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = "small"  # the 32 m random-obstacle profile (the planner succeeds on all its maps)
+OPEN = f"scene:{ROOT / 'scenes' / 'open.txt'}"  # a fixed 20 m scene: no map generator to compile
 
 
 @pytest.fixture(scope="module")
@@ -51,11 +52,12 @@ def test_recorded_steps_replay_through_the_env(vi_demos):
 
 
 def test_belief_planner_demo_replays_through_the_guided_env(tmp_path):
-    """One ``belief_planner`` episode on ``small`` is recorded on the guided env (21 values, the
+    """One ``belief_planner`` episode on the open scene is recorded on the guided env (21 values, the
     generalist's observation) and its actions, stepped back through that env from its reset state
     with ``record``'s keys, give the recorded observations and rewards; the file refuses a
-    20-value learner."""
-    cfg = dm.DemoConfig(profile=SCENE, demonstrator="belief_planner", obs="guided", episodes=1, seed=2)
+    20-value learner. (A fixed scene: the guided reset and step dominate the compile time, a map
+    generator would add to three compiles; ``record``'s map keys are checked on ``small`` above.)"""
+    cfg = dm.DemoConfig(profile=OPEN, demonstrator="belief_planner", obs="guided", episodes=1, seed=2)
     env, params = env_for(cfg)
     d = dm.collect(cfg, env, params)
     assert d.obs_size == 21 and d.next_obs.shape[1] == 21 and d.success.all() and d.n == int(d.steps[0])
@@ -171,9 +173,14 @@ def test_demo_seeded_nnql_margin_loss_by_hand(vi_demos):
                      reward="sparse", progress_weight=0.1, demos=str(path), demo_ratio=1.0, demo_margin=0.1,
                      demo_margin_weight=0.5, hidden=4)
     lrn = make_learner("nnql", cfg)
-    rs = jax.jit(lrn.init)(jax.random.PRNGKey(0))  # (eager: op by op, ~3x the CPU time of one compile)
     k = jax.random.PRNGKey(5)
-    loss = float(lrn._demo_loss_fn(rs, rs.buffer, k)(rs.params))
+
+    def init_loss_run(key, k):  # one jitted program (eager: op by op, ~3x the CPU time of one compile)
+        rs = lrn.init(key)
+        return rs, lrn._demo_loss_fn(rs, rs.buffer, k)(rs.params), lrn.run(rs, 2)
+
+    rs, loss, (rs2, m) = jax.jit(init_loss_run)(jax.random.PRNGKey(0), k)
+    loss = float(loss)
     d = lrn.demo_arrays()
     idx = np.asarray(jax.random.randint(jax.random.split(k)[1], (8,), 0, d["action"].shape[0]))
     p = jax.tree.map(np.asarray, rs.params)["params"]
@@ -187,7 +194,7 @@ def test_demo_seeded_nnql_margin_loss_by_hand(vi_demos):
     margin = np.where(np.arange(8)[None] == a[:, None], 0.0, 0.1)
     ref = np.mean((q_sa - y) ** 2) + 0.5 * np.mean((q + margin).max(1) - q_sa)
     np.testing.assert_allclose(loss, ref, rtol=1e-5)
-    rs2, m = jax.jit(lrn.run, static_argnums=1)(rs, 2)  # learning starts at once: the store is pre-filled
+    # run(rs, 2) above: learning starts at once, the store is pre-filled
     assert np.all(np.asarray(m["loss"]) > 0) and np.all(np.isfinite(np.asarray(m["loss"])))
 
 
@@ -224,6 +231,7 @@ def test_benchmark_no_safe_rule_reaches_the_evaluated_policy(monkeypatch):
     monkeypatch.syspath_prepend(str(ROOT))  # the scripts are modules of the repository's benchmarks package
     from benchmarks.demonstrations import learner_configs, parse_args
 
+    rs = None
     for flag in ([], ["--no-safe-rule"]):
         for obs in ("reactive", "guided"):
             for kind, cfg in zip(("nnql", "bc"), learner_configs(parse_args(["--env", SCENE, "--obs", obs, *flag]))):
@@ -233,7 +241,10 @@ def test_benchmark_no_safe_rule_reaches_the_evaluated_policy(monkeypatch):
                     assert (lrn.env.shield is None) == bool(flag), (kind, flag)
         nnql_cfg, _ = learner_configs(parse_args(["--env", "thesis-250", "--n-envs", "32", *flag]))  # open: starts in SS
         lrn = make_learner("nnql", nnql_cfg)
-        rs = jax.jit(lrn.init)(jax.random.PRNGKey(0))
+        if rs is None:  # the runner state of the first config serves both: the flag changes no state (checked)
+            rs = jax.jit(lrn.init)(jax.random.PRNGKey(0))
+        else:
+            assert jax.tree.structure(jax.eval_shape(lrn.init, jax.random.PRNGKey(0))) == jax.tree.structure(rs)
         act = np.asarray(jax.jit(lambda p, o, s: lrn.policy(p)(o, s))(rs.params, rs.obs, rs.env_state))
         greedy = np.asarray(jnp.argmax(lrn.q_values(rs.params, rs.obs), axis=-1))
         in_ss = np.asarray(rs.env_state.prop) == SS

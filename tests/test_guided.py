@@ -36,13 +36,19 @@ def genv_of(progress_weight: float = 0.1):
 
 
 @functools.lru_cache(maxsize=None)
+def reset_fn(genv, params):
+    """``jit((key data, map, heading) -> genv.reset_episode)``: one compile of the guided reset, shared by
+    the drive and the shield tests (``reset_at``)."""
+    return jax.jit(lambda kd, m, theta: genv.reset_episode(jax.random.wrap_key_data(kd), m, helpers.no_discs(), theta,
+                                                           params))
+
+
+@functools.lru_cache(maxsize=None)
 def drive_fn(genv, params, n_steps):
-    """Roll ``n_steps`` of the belief planner (through the guided env's safe rule); returns the per-step (obs, state, reward, info)
-    and the state before each step."""
+    """Roll ``n_steps`` of the belief planner (through the guided env's safe rule) from a reset (obs, state);
+    returns the per-step (obs, state, reward, info) and the state before each step."""
 
-    def run(key, m):
-        obs, s = genv.reset_episode(key, m, helpers.no_discs(), jnp.float32(math.pi / 2), params)
-
+    def run(key, obs, s):
         def body(carry, xs):
             obs, s = carry
             k = xs
@@ -86,7 +92,9 @@ N_STEPS = 40
 @pytest.fixture(scope="module")
 def drive():
     genv, env, params = genv_of()
-    out = jax.tree.map(np.asarray, drive_fn(genv, params, N_STEPS)(jax.random.key(1), l_map()))
+    key = jax.random.key(1)
+    obs, s = reset_fn(genv, params)(jax.random.key_data(key), l_map(), jnp.float32(math.pi / 2))
+    out = jax.tree.map(np.asarray, drive_fn(genv, params, N_STEPS)(key, obs, s))
     return genv, env, params, out
 
 
@@ -102,8 +110,7 @@ def test_guided_observation_against_references(drive):
             continue
         o, pos, theta, wp = out["obs"][t], out["pos"][t], out["theta"][t], out["wp"][t]
         # D and U are the plain observation's (eq. 5.13)
-        plain = env.observation(jax.random.key(0), jax.tree.map(lambda x: x, _state_at(env, params, pos, theta)),
-                                params)
+        plain = observe(env)(jax.random.key(0), _state_at(env, params, pos, theta), params)
         np.testing.assert_allclose(o[:NUM_RAYS], np.asarray(plain[:NUM_RAYS]), atol=1e-6)
         np.testing.assert_array_equal(o[NUM_RAYS + 2:20], np.asarray(plain[NUM_RAYS + 2:20]))
         # V: the sector of the waypoint, I: the waypoint in range and in sight on the true map
@@ -122,11 +129,17 @@ def test_guided_observation_against_references(drive):
     from jaxnav import belief as bl
     p = bl.PlanState(flags=None, tile_t=None, field=jnp.asarray(out["field"][t]), target=jnp.asarray(goal, jnp.float32),
                      waypoint=jnp.asarray(out["wp"][t]))
-    og = np.asarray(goal_env.guide(jnp.asarray(out["obs"][t]), s.pos, s.theta, s, p, s.target, params))
+    og = np.asarray(jax.jit(goal_env.guide)(jnp.asarray(out["obs"][t]), s.pos, s.theta, s, p, s.target, params))
     assert round(og[NUM_RAYS] * 8) == np_sector(out["pos"][t], out["theta"][t], goal)
     assert bool(og[NUM_RAYS + 1]) == np_visible(grid, out["pos"][t], goal, params.robot_radius, params.max_range)
     np.testing.assert_allclose(np.delete(og, [NUM_RAYS, NUM_RAYS + 1]), np.delete(out["obs"][t], [NUM_RAYS, NUM_RAYS + 1]),
                                atol=1e-6)
+
+
+@functools.lru_cache(maxsize=None)
+def observe(env):
+    """``jax.jit(env.observation)`` (one compile; eager it compiles op by op, ~10x the CPU time)."""
+    return jax.jit(env.observation)
 
 
 def _state_at(env, params, pos, theta):
@@ -214,41 +227,38 @@ def test_mixed_batch_splits_statically_and_padding_keeps_the_world_exact():
 
 def test_train_py_defaults_are_the_guided_generalist_and_eval_py_applies_them(tmp_path, capsys, monkeypatch):
     """``python train.py`` (no preset) trains NNQL with the guided observation; the run's config
-    carries it, so ``eval.py --env`` evaluates on the guided env of another profile."""
+    carries it, so ``eval.py --env`` evaluates on the guided env of another map (train.py and eval.py
+    through their main() in process: no JAX start-up; trained on a fixed 12 x 10 scene, no map
+    generator to compile, evaluated on the 20 x 20 one)."""
     import json
-    import os
-    import subprocess
-    import sys
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, PYTHONPATH=str(root))
-    tiny = ["--nnql.env", "small", "--nnql.n-envs", "4", "--nnql.num-updates", "4", "--nnql.batch-size", "8",
-            "--nnql.replay-capacity", "64", "--nnql.learning-starts", "4", "--chunk", "4", "--no-progress"]
-    p = subprocess.run([sys.executable, "train.py", *tiny, "--runs-dir", str(tmp_path), "--run-name", "g"], cwd=root,
-                       env=env, capture_output=True, text=True, timeout=900)
-    assert p.returncode == 0, p.stderr
+    monkeypatch.chdir(root)  # as from the repository root (the scene paths are relative to it)
+    tiny = ["--nnql.env", "scene:scenes/tiny.txt", "--nnql.n-envs", "4", "--nnql.num-updates", "4",
+            "--nnql.batch-size", "8", "--nnql.replay-capacity", "64", "--nnql.learning-starts", "4", "--chunk", "4",
+            "--no-progress"]
+    code = helpers.train_module(monkeypatch).main([*tiny, "--runs-dir", str(tmp_path), "--run-name", "g"])
+    assert code == 0, capsys.readouterr().err
     cfg = json.loads((tmp_path / "g" / "config.json").read_text())["config"]
     assert (cfg["obs"], cfg["shield"], cfg["bearing"], cfg["updates_per_step"]) == ("guided", True, True, 4)
-    monkeypatch.chdir(root)  # eval.py through its main() in process, as from the repository root
     ev = helpers.eval_module(monkeypatch)
     capsys.readouterr()
     code = ev.main([str(tmp_path / "g"), "--n-maps", "2", "--batch", "2", "--no-round-trip", "--env",
-                    "scene:scenes/tiny.txt", "--json", "--out", str(tmp_path / "ev")])
+                    "scene:scenes/open.txt", "--json", "--out", str(tmp_path / "ev")])
     out, err = capsys.readouterr()
     assert code == 0, err
-    r = json.loads(out.strip().splitlines()[-1])["envs"]["scene:scenes/tiny.txt"]
+    r = json.loads(out.strip().splitlines()[-1])["envs"]["scene:scenes/open.txt"]
     assert abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
 
 
 @functools.lru_cache(maxsize=None)
 def reset_at(x: float, y: float):
     """(obs, BeliefState) of the default guided env's episode on the L map from (x, y), facing east
-    (one jitted reset shared by the shield tests)."""
+    (the jitted reset of the drive, ``reset_fn``, shared by the shield tests)."""
     genv, env, params = genv_of()
-    m = l_map().replace(start=jnp.array([x, y], jnp.float32))
-    return jax.jit(lambda m: genv.reset_episode(jax.random.PRNGKey(0), m, helpers.no_discs(), jnp.float32(0.0),
-                                                params))(m)
+    return reset_fn(genv, params)(jax.random.PRNGKey(0), l_map().replace(start=jnp.array([x, y], jnp.float32)),
+                                  jnp.float32(0.0))
 
 
 def test_shield_treats_a_never_observed_cell_beside_an_occupied_one_as_occupied():
@@ -265,7 +275,8 @@ def test_shield_treats_a_never_observed_cell_beside_an_occupied_one_as_occupied(
     static = static.at[10 + a, 14 + a].set(0)
     tile_ep = jnp.full_like(b.tile_ep, b.episode)
     s = s.replace(belief=b.replace(static=static, objects=jnp.zeros_like(b.objects), tile_ep=tile_ep))
-    blocked = lambda p, q: bool(belief_blocked(genv, s, jnp.array(p), jnp.array(q), 0.55))
+    fn = jax.jit(lambda s, p, q: belief_blocked(genv, s, p, q, 0.55))  # one compile (eager: op by op, ~8x the CPU)
+    blocked = lambda p, q: bool(fn(s, jnp.array(p), jnp.array(q)))
     assert blocked((11.5, 9.0), (11.5, 9.6))       # touches the unknown cell beside the occupied one
     assert not blocked((9.5, 9.0), (9.5, 9.6))     # the mirror image: the neighbour was seen free
     assert blocked((10.5, 9.0), (10.5, 9.6))       # the occupied cell itself
@@ -286,16 +297,17 @@ def test_shield_refuses_the_undo_of_the_last_step_unless_nothing_else_is_safe():
     obs, s = reset_at(6.5, 13.5)
     assert int(s.env.prop) != SS
     back = ACTION_NAMES.index("B")
+    rule = jax.jit(genv.apply_safe_rule)  # one compile (eager: op by op, ~9x the CPU time)
     assert np.isinf(np.asarray(s.plan.last_pos)).all()  # an episode starts with no memory
-    assert int(genv.apply_safe_rule(s, jnp.int32(back), params, obs)) == back
+    assert int(rule(s, jnp.int32(back), params, obs)) == back
     moved = s.replace(plan=s.plan.replace(last_pos=jnp.array([5.5, 13.5], jnp.float32)))
-    safe, _, nxt = sensed_safe(genv, obs, moved, params, genv.shield)
+    safe, _, nxt = jax.jit(lambda o, s: sensed_safe(genv, o, s, params, genv.shield))(obs, moved)
     assert bool(safe[back])  # B is safe by the rays: only the memory refuses it
-    a = int(genv.apply_safe_rule(moved, jnp.int32(back), params, obs))
+    a = int(rule(moved, jnp.int32(back), params, obs))
     assert a != back and bool(safe[a])
     assert np.linalg.norm(np.asarray(nxt[a]) - np.array([5.5, 13.5])) >= 0.5 * params.step_length
     free = GuidedEnv(env, params=params, shield=SteerConfig(no_return=False))
-    assert int(free.apply_safe_rule(moved, jnp.int32(back), params, obs)) == back
+    assert int(jax.jit(free.apply_safe_rule)(moved, jnp.int32(back), params, obs)) == back
 
 
 def test_stall_detector_hands_a_limit_cycle_to_the_planner_and_lets_go():
@@ -338,10 +350,11 @@ def test_stall_detector_hands_a_limit_cycle_to_the_planner_and_lets_go():
     obs, s = reset_at(6.5, 13.5)  # below the wall: not the safe state
     assert int(s.env.prop) != SS
     rec = s.replace(plan=s.plan.replace(recover=jnp.int32(2)))
-    planner = int(steer(genv2, obs, rec, params, genv2.shield))
+    planner = int(jax.jit(lambda o, s: steer(genv2, o, s, params, genv2.shield))(obs, rec))
     learner = ACTION_NAMES.index("L30") if planner != ACTION_NAMES.index("L30") else ACTION_NAMES.index("R30")
-    assert int(genv2.apply_safe_rule(s, jnp.int32(learner), params, obs)) == learner  # safe: the learner's
-    assert int(genv2.apply_safe_rule(rec, jnp.int32(learner), params, obs)) == planner  # recovering: the planner's
+    rule = jax.jit(genv2.apply_safe_rule)  # one compile (eager: op by op)
+    assert int(rule(s, jnp.int32(learner), params, obs)) == learner  # safe: the learner's
+    assert int(rule(rec, jnp.int32(learner), params, obs)) == planner  # recovering: the planner's
 
 
 def test_shield_counts_a_moving_objects_reading_nearer_by_its_lead():
@@ -357,11 +370,12 @@ def test_shield_counts_a_moving_objects_reading_nearer_by_its_lead():
     assert params.step_length == 1.0 and genv.shield.safety_steps == 1.5 and genv.shield.object_lead == 2.0
     fwd = ACTION_NAMES.index("F")
 
+    fn = jax.jit(lambda o, s, p: sensed_safe(genv, o, s, p, genv.shield)[0][fwd])  # one compile (eager: op by op)
+
     def forward_safe(wall: bool, speed: float) -> bool:
         o = jnp.ones_like(obs).at[0].set(2.0 / params.max_range).at[NUM_RAYS + 2:2 * NUM_RAYS + 2].set(0.0)
         o = o.at[NUM_RAYS + 2].set(1.0 if wall else 0.0)
-        safe, room, _ = sensed_safe(genv, o, s, params.replace(disc_speed=speed), genv.shield)
-        return bool(safe[fwd])
+        return bool(fn(o, s, params.replace(disc_speed=speed)))
 
     assert forward_safe(wall=True, speed=0.3) and forward_safe(wall=False, speed=0.0)
     assert not forward_safe(wall=False, speed=0.3)
@@ -380,9 +394,9 @@ def test_bearing_option_appends_the_relative_bearing_of_the_waypoint():
     lay = genv.layout(s.map.shape)
     p = bl.PlanState(flags=None, tile_t=None, field=jnp.zeros((lay.hc, lay.wc), jnp.int16),
                      target=jnp.asarray(s.target), waypoint=jnp.array([9.5, 12.5], jnp.float32))
-    plain = env.observation(jax.random.key(0), s, params)
-    o21 = np.asarray(genv.guide(plain, s.pos, s.theta, s, p, s.target, params))
-    o23 = np.asarray(gb.guide(plain, s.pos, s.theta, s, p, s.target, params))
+    plain = observe(env)(jax.random.key(0), s, params)
+    o21 = np.asarray(jax.jit(genv.guide)(plain, s.pos, s.theta, s, p, s.target, params))
+    o23 = np.asarray(jax.jit(gb.guide)(plain, s.pos, s.theta, s, p, s.target, params))
     rel = math.atan2(4.0, 3.0) - 0.3
     np.testing.assert_allclose(o23[:GUIDED_OBS_SIZE], o21, atol=1e-6)
     np.testing.assert_allclose(o23[GUIDED_OBS_SIZE:], [0.5 * (1 + math.sin(rel)), 0.5 * (1 + math.cos(rel))], atol=1e-5)

@@ -1,5 +1,7 @@
 """MaxEnt IRL (issue 18) on hand-made grids: the soft-VI gradient against finite differences, and a
 known reward recovered well enough that its optimal policy is the expert's (NumPy references)."""
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -185,24 +187,25 @@ def test_irl_reward_env_pays_the_learned_reward(tmp_path):
         make_learner("nnql", dict(env="small", irl_reward=str(tmp_path)))
 
 
-def test_nnql_trains_on_a_maxent_irl_run(tmp_path):
+def test_nnql_trains_on_a_maxent_irl_run(tmp_path, capsys, monkeypatch):
     """The README's path end to end at toy size: train.py --algo maxent_irl, then NNQL with
-    --nnql.irl-reward on that run (the weights read from its checkpoint)."""
+    --nnql.irl-reward on that run (the weights read from its checkpoint). Both through train.py's
+    main() in process (no JAX start-up per run) on a fixed scene (no map generator to compile)."""
     import json
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
+
+    import helpers
 
     root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, PYTHONPATH=str(root))
-    run = lambda *a: subprocess.run([sys.executable, "train.py", *a, "--runs-dir", str(tmp_path), "--no-progress"],
-                                    cwd=root, capture_output=True, text=True, env=env, timeout=600)
-    p = run("--algo", "maxent_irl", "--maxent_irl.n-envs", "2", "--maxent_irl.num-updates", "3",
-            "--maxent_irl.soft-iters", "20", "--maxent_irl.horizon", "20", "--run-name", "irl")
-    assert p.returncode == 0, p.stderr
-    p = run("--preset", "reactive", "--nnql.env", "small", "--nnql.n-envs", "4", "--nnql.num-updates", "10",
-            "--nnql.irl-reward", str(tmp_path / "irl"), "--run-name", "on_irl")
-    assert p.returncode == 0, p.stderr
+    monkeypatch.chdir(root)  # as from the repository root (the scene path is relative to it)
+    scene = "scene:scenes/tiny.txt"
+    train = helpers.train_module(monkeypatch).main
+    run = lambda *a: train([*a, "--runs-dir", str(tmp_path), "--no-progress"])
+    code = run("--algo", "maxent_irl", "--maxent_irl.env", scene, "--maxent_irl.n-envs", "2",
+               "--maxent_irl.num-updates", "3", "--maxent_irl.soft-iters", "20", "--maxent_irl.horizon", "20",
+               "--run-name", "irl")
+    assert code == 0, capsys.readouterr().err
+    code = run("--preset", "reactive", "--nnql.env", scene, "--nnql.n-envs", "4", "--nnql.num-updates", "10",
+               "--nnql.irl-reward", str(tmp_path / "irl"), "--run-name", "on_irl")
+    assert code == 0, capsys.readouterr().err
     cfg = json.loads((tmp_path / "on_irl" / "config.json").read_text())["config"]
     assert cfg["irl_reward"] == str(tmp_path / "irl")

@@ -68,12 +68,15 @@ def test_config_errors_name_the_field():
 
 def test_safe_states_are_not_trained_on_and_use_the_rule():
     algo = make_learner("nnql", NNQLConfig(**SMALL))
-    rs = jax.jit(algo.init)(jax.random.PRNGKey(3))
-    safe = jax.vmap(algo.env.is_safe, in_axes=(0, None))(rs.env_state, algo.env_params)
-    rs2, m = jax.jit(algo.step)(rs)
+
+    def init_step_act(key):  # one jitted program (init, a step and the exploring action compile together)
+        rs = algo.init(key)
+        safe = jax.vmap(algo.env.is_safe, in_axes=(0, None))(rs.env_state, algo.env_params)
+        acts = algo.act(rs.params, rs.obs, rs.env_state, jax.random.PRNGKey(0), jnp.float32(1.0))
+        return safe, algo.step(rs)[0], acts, jax.vmap(algo.env.safe_action)(rs.env_state)
+
+    safe, rs2, acts, rule = jax.jit(init_step_act)(jax.random.PRNGKey(3))
     assert int(rs2.buffer.count) == int(jnp.sum(~safe))
-    acts = jax.jit(algo.act)(rs.params, rs.obs, rs.env_state, jax.random.PRNGKey(0), jnp.float32(1.0))
-    rule = jax.vmap(algo.env.safe_action)(rs.env_state)
     np.testing.assert_array_equal(np.asarray(acts)[np.asarray(safe)], np.asarray(rule)[np.asarray(safe)])
 
 
@@ -85,9 +88,13 @@ def test_nnql_learns_open_scene():
     # collisions (the disc may not graze the block's corners) the 0.002 floor reached 41%, train.py's 0.02 floor 87.5%
     algo = make_learner("nnql", cfg)
     rs, _ = jax.jit(make_train(cfg, algo.env, algo.env_params))(jax.random.PRNGKey(0))
-    obs, st = jax.vmap(algo.env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(9), 128), algo.env_params)
-    out, _ = jax.jit(lambda o, s: rollout(algo.env, algo.env_params, algo.policy(rs.params), o, s,
-                                          jax.random.PRNGKey(1), algo.env_params.max_steps))(obs, st)
+
+    def greedy(params, k_reset):  # the 128 resets inside the rollout's jit (eager vmap: op by op, ~5x the CPU time)
+        obs, st = jax.vmap(algo.env.reset, in_axes=(0, None))(jax.random.split(k_reset, 128), algo.env_params)
+        return rollout(algo.env, algo.env_params, algo.policy(params), obs, st, jax.random.PRNGKey(1),
+                       algo.env_params.max_steps)
+
+    out, _ = jax.jit(greedy)(rs.params, jax.random.PRNGKey(9))
     success = float(np.mean(out["success"]))
     random_like = 0.25  # what 400 updates of 64 robots reach; a random policy collides almost always
     assert success >= 0.8, f"greedy success {success:.2f} after {cfg.num_updates} updates (random-ish: {random_like})"

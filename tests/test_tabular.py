@@ -1,9 +1,6 @@
 """Classical learners (SPEC §2): hand-computed Q-learning / SARSA / linear-SARSA updates, the
 simultaneous-update rule, the discretization, and train.py → eval.py end to end for each."""
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -210,39 +207,23 @@ def test_config_errors_name_the_field():
 
 # -- train.py -> eval.py ----------------------------------------------------------------------
 LEARNERS = ("qlearning", "sarsa", "linear_sarsa")
-
-
-def _env():
-    return dict(os.environ, PYTHONPATH=str(ROOT))
-
-
-@pytest.fixture(scope="module")
-def trained_runs(tmp_path_factory):
-    """Start the three tiny train.py runs at once (compile time dominates; two cores share it)."""
-    runs = tmp_path_factory.mktemp("classical_runs")
-    procs = {}
-    for algo in LEARNERS:
-        refresh = "10" if algo == "sarsa" else "0"  # TDLearner.refresh_maps (one more compile) once is enough
-        args = ["train.py", "--algo", algo, f"--{algo}.env", "small", f"--{algo}.n-envs", "8",
-                f"--{algo}.num-updates", "20", f"--{algo}.maps-refresh-every", refresh, "--chunk", "10",
-                "--no-progress", "--runs-dir", str(runs), "--run-name", algo]
-        procs[algo] = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
-                                       stderr=subprocess.PIPE, text=True)
-    yield runs, procs
-    for p in procs.values():
-        if p.poll() is None:
-            p.kill()
+SCENE = "scene:scenes/tiny.txt"  # a fixed scene: no map generator to compile in train.py's init or eval.py's maps
 
 
 @pytest.mark.parametrize("algo", LEARNERS)
-def test_train_py_and_eval_py(algo, trained_runs, capsys, monkeypatch):
-    runs, procs = trained_runs
-    _, err = procs[algo].communicate(timeout=600)
-    assert procs[algo].returncode == 0, err
-    run = runs / algo
+def test_train_py_and_eval_py(algo, tmp_path, capsys, monkeypatch):
+    """A tiny train.py run of each classical learner, then eval.py on it; both through their main()
+    in process (compile time dominates: no JAX start-up per run, eval's L* solver compiled once)."""
+    monkeypatch.chdir(ROOT)  # as from the repository root (the scene path is relative to it)
+    refresh = "10" if algo == "sarsa" else "0"  # TDLearner.refresh_maps (one more compile) once is enough
+    args = ["--algo", algo, f"--{algo}.env", SCENE, f"--{algo}.n-envs", "8", f"--{algo}.num-updates", "20",
+            f"--{algo}.maps-refresh-every", refresh, "--chunk", "10", "--no-progress", "--runs-dir", str(tmp_path),
+            "--run-name", algo]
+    assert helpers.train_module(monkeypatch).main(args) == 0, capsys.readouterr().err
+    run = tmp_path / algo
     cfg = json.loads((run / "config.json").read_text())
-    assert cfg["algo"] == algo and cfg["config"]["env"] == "small"
-    monkeypatch.chdir(ROOT)  # eval.py through its main() in process, as from the repository root
+    assert cfg["algo"] == algo and cfg["config"]["env"] == SCENE
+    assert [r["update"] for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines())] == [10, 20]
     code = helpers.eval_module(monkeypatch).main([str(run), "--n-maps", "8", "--batch", "8", "--no-round-trip"])
     assert code == 0, capsys.readouterr().err
     report = json.loads((run / "eval" / "eval.json").read_text())

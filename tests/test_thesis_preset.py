@@ -38,8 +38,12 @@ def test_every_preset_resolves_to_its_own_defaults_and_a_given_field_is_kept():
 def test_new_map_each_episode_and_max_rounds():
     cfg = nnql.thesis_defaults(env="small", n_envs=1, max_rounds=2, num_updates=300)  # episodes <= 150 steps
     algo = make_learner("nnql", cfg)
-    rs = jax.jit(algo.init)(jax.random.PRNGKey(0))
-    rs2, m = jax.jit(algo.run, static_argnums=1)(rs, 300)
+
+    def init_and_run(key):  # one jitted program (init's and run's map generator compile together)
+        rs = algo.init(key)
+        return (rs, *algo.run(rs, 300))
+
+    rs, rs2, m = jax.jit(init_and_run)(jax.random.PRNGKey(0))
     ep = np.asarray(m["episodes"])
     done_at = int(np.flatnonzero(ep)[-1])
     assert algo.finished(rs2) and int(rs2.episodes) == 2 == ep.sum()  # 2 rounds of one robot

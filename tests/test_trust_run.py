@@ -21,7 +21,9 @@ import pytest
 from jaxnav.run import checkpoint, files, trainer
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = {"--preset": "reactive", "--nnql.env": "small", "--nnql.n-envs": "8", "--nnql.num-updates": "40", "--nnql.batch-size": "32",
+# a fixed scene (absolute path: the in-process CLIs run from any folder): no map generator to compile or trace
+# in the train.py processes, the in-process trainings and every abstract state (restore, eval)
+TINY = {"--preset": "reactive", "--nnql.env": f"scene:{ROOT / 'scenes' / 'tiny.txt'}", "--nnql.n-envs": "8", "--nnql.num-updates": "40", "--nnql.batch-size": "32",
         "--nnql.replay-capacity": "1024", "--nnql.learning-starts": "16", "--chunk": "20", "--checkpoint-every": "1"}
 
 

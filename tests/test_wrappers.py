@@ -153,7 +153,8 @@ def test_rejax_ppo_trains_on_it():
     algo = algo.replace(eval_callback=lambda algo, ts, rng: jnp.float32(0.0))
     ts, _ = jax.jit(algo.train)(jax.random.key(0))
     assert int(ts.global_step) == 16 * 32 * 8
-    p0 = algo.initialize_network_params(jax.random.key(0))["actor_ts"].params  # an untrained policy
+    # an untrained policy (jitted: eager, its initializers compile op by op, ~4x the CPU time)
+    p0 = jax.jit(lambda k: algo.initialize_network_params(k)["actor_ts"].params)(jax.random.key(0))
     p1 = ts.actor_ts.params
     assert all(bool(jnp.isfinite(x).all()) for x in jax.tree.leaves(p1))
     # held-out maps (keys unseen by training), the first episode of each
