@@ -13,6 +13,9 @@ adds the same preset with 1,024 robots: the same 500 rounds (episodes per robot,
     python -m benchmarks.thesis_run                        # 10 seeds, N = 1 (CPU: about 5 minutes)
     python -m benchmarks.thesis_run --n-envs 1 1024        # + N = 1,024 (an accelerator)
     python -m benchmarks.thesis_run --seeds 2 --rounds 50 --no-save   # smoke test
+
+``--env`` runs the same preset on another map profile instead of thesis-250 (a smoke test on a small
+scene, e.g. ``--env scene:scenes/tiny.txt``, compiles no map generator); the table then names it.
 """
 from __future__ import annotations
 
@@ -35,6 +38,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.thesis_run", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--n-envs", type=int, nargs="+", default=[1], help="robots per run (the thesis: 1)")
+    p.add_argument("--env", default=nnql.THESIS["env"], help="map profile (default: the thesis's, %(default)s)")
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--seeds-large", type=int, default=None, help="seeds for N > 1 (default: --seeds)")
     p.add_argument("--rounds", type=int, default=nnql.THESIS["max_rounds"], help="episodes per robot")
@@ -60,7 +64,7 @@ def ci_row(x) -> dict:
 
 
 def bench(n_envs: int, seeds: int, args) -> dict:
-    cfg = nnql.thesis_defaults(n_envs=n_envs, max_rounds=args.rounds)
+    cfg = nnql.thesis_defaults(n_envs=n_envs, max_rounds=args.rounds, env=args.env)
     algo = make_learner("nnql", cfg)
     env, params = algo.env, algo.env_params
     init, run = jax.jit(algo.init), jax.jit(algo.run, static_argnums=1)
@@ -112,7 +116,8 @@ def table(rows, args) -> str:
     for r in rows:
         curve = " → ".join(f"{100 * c['mean']:.0f}" for c in r["curve_per_bin"])
         lb = r["last_bin_success"]
-        out.append(f"| `--preset thesis`, N = {r['n_envs']:,} | {r['seeds']} | {r['episodes_per_seed']:,} | {curve} | "
+        env = "" if r["config"]["env"] == nnql.THESIS["env"] else f" on {r['config']['env']}"
+        out.append(f"| `--preset thesis`{env}, N = {r['n_envs']:,} | {r['seeds']} | {r['episodes_per_seed']:,} | {curve} | "
                    f"{100 * lb['rate']:.1f} [{100 * lb['ci95'][0]:.1f}, {100 * lb['ci95'][1]:.1f}] | "
                    f"{ci(r['greedy_heldout_success'])} | {ci(r['update_steps'], False)} | {ci(r['wall_s'], False)} |")
     out.append(f"| thesis (§5.4, Fig. 5.3) | 1 | 500 | <50 of the first 100 … | {THESIS_CLAIM} | – | – | – |")
