@@ -234,28 +234,25 @@ def assert_trees_close(a, b, rtol=1e-6, atol=1e-6):
 # --------------------------------------------------------------------------------------------
 # The drivers in process
 # --------------------------------------------------------------------------------------------
-def eval_module(monkeypatch):
-    """eval.py (repository root) as a module, for its main(argv) in process."""
+def _script_module(monkeypatch, name: str, file: str):
+    """A script of the repository root (train.py, eval.py) as module ``name``, for its main(argv) in
+    process (no JAX start-up per run); registered in sys.modules: its dataclasses look their module up."""
     import importlib.util
     import sys
     from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location("eval_script", Path(__file__).resolve().parents[1] / "eval.py")
-    ev = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "eval_script", ev)  # its dataclasses look their module up
-    spec.loader.exec_module(ev)
-    return ev
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / file)
+    mod = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def eval_module(monkeypatch):
+    """eval.py (repository root) as a module, for its main(argv) in process."""
+    return _script_module(monkeypatch, "eval_script", "eval.py")
 
 
 def train_module(monkeypatch):
-    """train.py (repository root) as a module, for its main(argv) in process (no JAX start-up per run;
-    ``eval_module``'s twin). A module of its own name: its dataclasses look their module up."""
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location("train_script", Path(__file__).resolve().parents[1] / "train.py")
-    tr = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "train_script", tr)
-    spec.loader.exec_module(tr)
-    return tr
+    """train.py (repository root) as a module, for its main(argv) in process."""
+    return _script_module(monkeypatch, "train_script", "train.py")
