@@ -19,6 +19,7 @@ verifies instead. eval.json is strict JSON: a statistic without a value is null,
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import sys
@@ -75,11 +76,12 @@ class Args:
     """env steps per animation frame (0: about 100 frames over the longest of the K episodes)"""
     animate_fps: float = 10.0
     """animation frames per second"""
-    localize: Literal["none", "uniform", "known"] = "none"
+    localize: Optional[Literal["none", "uniform", "known"]] = None
     """the pose the policy sees (issue 17; thesis §4.2.2): 'none' the true one; 'uniform' an unknown
     start: Monte Carlo localization from a uniform prior over the known map, V/I and the safe-state
     rule from its estimate; 'known' the same filter started at the true pose (reactive learners; with
-    --planner pf_*: that navigator's filter)"""
+    --planner pf_*: that navigator's filter). Default: as the run was trained (the true pose, or its
+    own filter for a run trained on the estimate, ``train.py --nnql.localize``)"""
     particles: Optional[int] = None
     """with --localize: particles per robot (default 256 for learners, 4096 for --planner pf_*)"""
     kidnap_at: Optional[int] = None
@@ -139,7 +141,8 @@ def localize_settings(args) -> dict:
 
 def localized(lrn, args):
     """The learner on its env wrapped in ``localization.LocalizedEnv`` (``--localize``): the pose it
-    acts on comes from a particle filter; refused for observations other than eq. 5.13's 20 values."""
+    acts on comes from a particle filter; refused for observations other than eq. 5.13's 20 values.
+    A run trained on the estimate (``--nnql.localize``) has its own filter replaced by this one."""
     from jaxnav.localization import LocalizationConfig, LocalizedEnv
 
     obs, backend = getattr(lrn.config, "obs", "reactive"), getattr(lrn.config, "backend", "raycast")
@@ -148,9 +151,19 @@ def localized(lrn, args):
                          f"backend (this run: obs={obs!r}, backend={backend!r})")
     opt = localize_settings(args)
     cfg = LocalizationConfig(n_headings=36, sensor_model="rays", p_kidnap=opt["p_kidnap"])
-    env = LocalizedEnv(lrn.env, lrn.env_params, cfg, particles=opt["particles"], prior=opt["prior"],
+    inner = lrn.env.env if isinstance(lrn.env, LocalizedEnv) else lrn.env  # a run trained on the estimate: its filter replaced
+    env = LocalizedEnv(inner, lrn.env_params, cfg, particles=opt["particles"], prior=opt["prior"],
                        kidnap_at=opt["kidnap_at"])
     return type(lrn)(lrn.config, env, lrn.env_params)
+
+
+def true_pose(lrn):
+    """The learner acting on the true pose: a run trained on the estimate without its filter."""
+    from jaxnav.localization import LocalizedEnv
+
+    if not isinstance(lrn.env, LocalizedEnv):
+        return lrn
+    return type(lrn)(dataclasses.replace(lrn.config, localize="none"), lrn.env.env, lrn.env_params)
 
 
 def pct(stat) -> str:
@@ -207,6 +220,8 @@ def _main(argv=None) -> int:
     if argv and not argv[0].startswith("-"):
         argv = ["--run", argv[0]] + argv[1:]
     args = tyro.cli(Args, args=argv)
+    localize_given = args.localize is not None
+    args = dataclasses.replace(args, localize=args.localize or "none")
     if args.planner is not None:
         if args.run is not None or args.checkpoint is not None:
             return fail(f"--planner={args.planner!r} evaluates a navigator without a checkpoint: give it or a run folder, not both")
@@ -279,6 +294,8 @@ def _main(argv=None) -> int:
         learners = {e: learner_on(algo_name, config, e, algo) for e in names}
         if args.localize != "none":
             learners = {e: localized(lrn, args) for e, lrn in learners.items()}
+        elif localize_given:  # --localize none: the true pose, a run trained on the estimate too
+            learners = {e: true_pose(lrn) for e, lrn in learners.items()}
     except (ValueError, TypeError, OSError) as e:
         return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
     return _evaluate(args, learners, names, net, algo_name, step, meta, ckpt_dir, run_dir, algo.config.env)
@@ -326,6 +343,10 @@ def _evaluate(args, learners: dict, names: list, net, algo_name: str, step, meta
         report["planner"] = args.planner
     if args.localize != "none":
         report["localize"] = localize_settings(args)
+    elif getattr(getattr(learners[names[0]], "config", None), "localize", "none") != "none":
+        c = learners[names[0]].config  # trained on the estimate, evaluated on it with the run's own filter
+        report["localize"] = {"prior": c.localize, "particles": c.localize_particles, "kidnap_at": None,
+                              "p_kidnap": 0.0, "from": "the run's config"}
     figures = []
     for k, e in enumerate(names):
         lrn = learners[e]
@@ -489,6 +510,7 @@ def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
         lz = r["localize"]
         head += [f"The pose is not known (issue 17): Monte Carlo localization, prior `{lz['prior']}`, {lz['particles']:,} "
                  f"particles per robot, kidnap term p = {lz['p_kidnap']}"
+                 + (" (the run's own filter: it was trained on the estimate)" if lz.get("from") else "")
                  + (f", every robot carried to a random free pose at step {lz['kidnap_at']}" if lz.get("kidnap_at") is not None
                     else "") + ".", ""]
     lines = head + [

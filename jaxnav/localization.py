@@ -1111,6 +1111,15 @@ class LocalizedEnv(EnvWrapper):
         st = self._start(k_loc, obs, es, params)
         return self._guess(obs, es, st.est_pos, st.est_theta, params), st
 
+    def reset_batch(self, key: jax.Array, n: int, params: EnvParams | None = None):
+        """``n`` robots on new maps (the env's ``reset_batch``: a batch-drawing generator keeps its
+        static split), each with a belief from the prior; what a learner's ``reset_envs`` calls."""
+        params = self.default_params if params is None else params
+        k_env, k_loc = jax.random.split(key)
+        obs, es = self.env.reset_batch(k_env, n, params)
+        st = jax.vmap(self._start, in_axes=(0, 0, 0, None))(jax.random.split(k_loc, n), obs, es, params)
+        return jax.vmap(self._guess, in_axes=(0, 0, 0, 0, None))(obs, es, st.est_pos, st.est_theta, params), st
+
     def step(self, key: jax.Array, state: PoseBeliefState, action: jax.Array, params: EnvParams | None = None):
         """The env's step (the robot carried off first at ``kidnap_at``), then the filter's update
         from the executed action and the readings before any auto-reset; a new episode starts a

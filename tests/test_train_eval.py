@@ -269,3 +269,60 @@ def test_ctrl_c_saves_a_checkpoint(tmp_path):
     assert "resume with: python train.py --resume" in err
     steps = checkpoint.complete_steps(tmp_path / "cut" / "checkpoints")
     assert steps and steps[-1] >= 40 and steps[-1] % 20 == 0
+
+
+def test_train_py_on_the_estimate(tmp_path, capsys, monkeypatch):
+    """``train.py --nnql.localize known`` (issue 17 (c)): the learner trains on a particle filter's
+    estimate (``localization.LocalizedEnv``), not the true pose. Checked against the true pose the
+    env state still carries: at the start the estimate is it (V_t equals the sector of the goal seen
+    from the true pose, computed here from the state); 10 update steps later V_t is the sector seen
+    from the estimate, which differs from the true pose and tracks it within 0.6 m.
+    eval.py evaluates such a run on its own filter (the report says so); ``--localize`` replaces
+    that filter (not a second one around it), ``--localize none`` removes it; bad values name the field."""
+    import types
+
+    import jaxnav.env as jenv
+    from jaxnav.localization import LocalizedEnv, PoseBeliefState
+    from jaxnav.run import build
+
+    tr = helpers.train_module(monkeypatch)
+    runs = tmp_path / "runs"
+    args = [a for a in TINY_ARGS if a != "--no-progress"]
+    args[args.index("--nnql.num-updates") + 1] = "10"
+    assert tr.main([*args, "--chunk", "10", "--no-progress", "--nnql.localize", "known",
+                    "--nnql.localize-particles", "16", "--runs-dir", str(runs), "--run-name", "est"]) == 0
+    cfg = json.loads((runs / "est" / "config.json").read_text())["config"]
+    assert cfg["localize"] == "known" and cfg["localize_particles"] == 16
+
+    lrn, layout = trainer.learner_and_layout("nnql", cfg)  # train.py's learner and its compiled functions
+    assert isinstance(lrn.env, LocalizedEnv) and lrn.env.n_particles == 16
+    rs = layout.init(jax.random.PRNGKey(3))
+    assert isinstance(rs.env_state, PoseBeliefState)
+    es = rs.env_state
+    np.testing.assert_array_equal(np.asarray(rs.obs[:, 9]) * 8, jax.vmap(jenv.target_sector)(es.pos, es.theta, es.target))
+    rs, _ = layout.run(rs, 10)
+    es = rs.env_state
+    np.testing.assert_array_equal(np.asarray(rs.obs[:, 9]) * 8,
+                                  jax.vmap(jenv.target_sector)(es.est_pos, es.est_theta, es.target))
+    err = np.linalg.norm(np.asarray(es.est_pos) - np.asarray(es.pos), axis=-1)
+    assert np.median(err) < 0.6 and np.any(err > 0), err
+
+    out = tmp_path / "ev"
+    code, _, err = eval_main(monkeypatch, capsys, [runs / "est", "--n-maps", "2", "--batch", "2", "--out", out,
+                                                   "--no-round-trip", "--json"])
+    assert code == 0, err
+    report = json.loads((out / "eval.json").read_text())
+    assert report["localize"]["prior"] == "known" and report["localize"]["particles"] == 16
+    assert "Monte Carlo localization" in (out / "report.md").read_text()
+    ev = _eval_module(monkeypatch)
+    swapped = ev.localized(lrn, types.SimpleNamespace(localize="uniform", particles=8, kidnap_at=None, p_kidnap=None,
+                                                      planner=None))
+    assert swapped.env.n_particles == 8 and swapped.env.prior == "uniform"
+    assert not isinstance(swapped.env.env, LocalizedEnv)
+    plain = ev.true_pose(lrn)  # --localize none
+    assert not isinstance(plain.env, LocalizedEnv) and plain.config.localize == "none"
+    for bad, msg in ((dict(localize="gps"), "localize='gps': allowed values are 'none', 'known', 'uniform'"),
+                     (dict(localize_particles=1), "localize-particles=1: allowed values are integers >= 2"),
+                     (dict(obs="guided"), "localize='known': allowed values are 'none' unless obs='reactive'")):
+        with pytest.raises(ValueError, match=msg):
+            build.make_learner("nnql", dict(cfg, **bad))

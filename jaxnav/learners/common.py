@@ -82,6 +82,13 @@ class LearnerConfig:
     shield: bool = True
     """with obs='guided': replace actions that the robot's rays and belief show unsafe by the safe
     action nearest the waypoint (jaxnav.guided, the belief planner's rule); False for the ablation"""
+    localize: Literal["none", "known", "uniform"] = "none"
+    """train (and evaluate) on a pose belief (issue 17 (c); ``localization.LocalizedEnv``): V/I and the
+    safe-state rule come from a particle filter's estimate, not the true pose. 'known': the filter starts
+    at the true start pose (tracking); 'uniform': an unknown start (particles over all free space);
+    'none': the true pose. Needs obs='reactive' on the raycast backend"""
+    localize_particles: int = 128
+    """with localize: particles per robot (exact-ray sensor model, 36 headings)"""
     new_map_each_episode: bool = False
     """draw a new map for a robot whenever its episode ends (thesis Alg. 5.4 line 3; False: the env's
     auto-reset restarts it on the same map, and maps change only at `maps_refresh_every`)"""
@@ -106,6 +113,10 @@ class LearnerConfig:
         need(self, self.reward in ("thesis", "sparse"), "reward", "'thesis', 'sparse'")
         need(self, self.obs in ("reactive", "guided"), "obs", "'reactive', 'guided'")
         need(self, self.drive in ("diff", "omni"), "drive", "'diff', 'omni'")
+        need(self, self.localize in ("none", "known", "uniform"), "localize", "'none', 'known', 'uniform'")
+        need(self, self.localize_particles >= 2, "localize_particles", "integers >= 2")
+        need(self, self.localize == "none" or (self.obs == "reactive" and self.backend == "raycast"), "localize",
+             "'none' unless obs='reactive' and backend='raycast' (the filter reads eq. 5.13's 20 values and exact rays)")
         need(self, self.guide_to in ("waypoint", "goal"), "guide_to", "'waypoint', 'goal'")
         need(self, self.progress_weight >= 0, "progress_weight", ">= 0")
         need(self, self.backend in BACKENDS, "backend", ", ".join(map(repr, BACKENDS)))

@@ -1,8 +1,9 @@
 """Build what a driver runs from a config: the env (``jaxnav.make``) and the learner on it.
 
 Learners never build their env (ARCHITECTURE.md): ``make_env`` turns a learner config's env
-fields (``env``, ``backend``, ``reward``, ``progress_weight``, ``safe_rule``, ``obs``) into
-``(env, env_params)`` (``obs='guided'``: the env wrapped in ``jaxnav.guided.GuidedEnv``), and ``make_learner`` hands that env to the learner class.
+fields (``env``, ``backend``, ``reward``, ``progress_weight``, ``safe_rule``, ``obs``, ``localize``) into
+``(env, env_params)`` (``obs='guided'``: the env wrapped in ``jaxnav.guided.GuidedEnv``; ``localize``: in
+``jaxnav.localization.LocalizedEnv``), and ``make_learner`` hands that env to the learner class.
 """
 from __future__ import annotations
 
@@ -45,6 +46,11 @@ def make_env(config, env_overrides: dict | None = None):
         env = GuidedEnv(env, params=params, plan=PlanConfig(known_map=bool(getattr(config, "known_map", False))),
                         shield=SteerConfig() if getattr(config, "shield", True) else None,
                         aim=getattr(config, "guide_to", "waypoint"), bearing=getattr(config, "bearing", False))
+    if getattr(config, "localize", "none") != "none":
+        from jaxnav.localization import LocalizationConfig, LocalizedEnv
+
+        env = LocalizedEnv(env, params, LocalizationConfig(n_headings=36, sensor_model="rays"),
+                           particles=int(config.localize_particles), prior=config.localize)
     return env, params
 
 
