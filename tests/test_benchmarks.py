@@ -45,7 +45,7 @@ SMOKE = {
     "train_throughput": ["--n-envs", "8", "--steps", "2", "--repeats", "1", "--no-env-only", "--no-save",
                          "--variant", f"default:env={TINY}"],
     "env_throughput": ["--quick", "--profile", TINY, "--raycast", "boxes", "--n-envs", "64"],  # one N: 2 compiles
-    "dp_throughput": ["--quick", "--profile", "small", "--batch-sizes", "8", "--slip-batch", "1"],  # vmapped + B = 1
+    "dp_throughput": ["--quick", "--profile", TINY, "--batch-sizes", "8", "--slip-batch", "1"],  # vmapped + B = 1
     "mjx_throughput": ["--quick", "--n-envs", "4"],  # one N: one rollout compile per backend (quick: 4 16)
     "localization": ["--quick", "--rules", "qmdp", "--filters", "--kidnap-at", "5", "--p-kidnap", "0.01"],
     "step_profile": ["--quick"],
