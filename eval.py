@@ -366,6 +366,10 @@ def _evaluate(args, learners: dict, names: list, net, algo_name: str, step, meta
             say(f"{e} {name}: success {pct(res['success'])}, collision {pct(res['collision'])}, "
                 f"timeout {pct(res['timeout'])}, SPL {_num(res['spl']['mean'])}, paths shorter than L* "
                 f"{res['shorter_than_optimum']} ({res['wall_time_s']:.1f} s)")
+            if res.get("localization", {}).get("100"):
+                lz = res["localization"]["100"]
+                say(f"{e} {name}: pose estimate after 100 steps within 1 m on {100 * lz['below_1m']:.1f}% of the "
+                    f"robots (median error {lz['median_m']:.2f} m, 90th percentile {lz['p90_m']:.2f} m)")
             if name == "heldout":
                 figures.append((e, lrn, params, first))
         report["envs"][e] = rows
@@ -526,6 +530,18 @@ def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
                              f"{mean(s['path_length_successful'])} | {mean(s['optimal_length'])} | "
                              f"{mean(s.get('l8_length', na))} | {mean(s['steps_successful'])} | "
                              f"{mean(s['energy_successful'])} |")
+    loc = [(env_name, name, rows[name]["localization"]) for env_name, rows in r.get("envs", {}).items()
+           for name in ("heldout", "thesis_round_trip") if rows.get(name, {}).get("localization")]
+    if loc:
+        steps = sorted({int(t) for _, _, lz in loc for t in lz})
+        lines += ["", "Error of the pose estimate (m, from the true position) after t steps of the episode (a robot "
+                  "whose episode ended before t: at its end), median / 90th percentile / share of robots within 1 m:", "",
+                  "| env | scenario | " + " | ".join(f"t = {t}" for t in steps) + " |",
+                  "|---|---|" + "---|" * len(steps)]
+        for env_name, name, lz in loc:
+            cells = [f"{lz[str(t)]['median_m']:.2f} / {lz[str(t)]['p90_m']:.2f} / {100 * lz[str(t)]['below_1m']:.0f}%"
+                     if str(t) in lz else "–" for t in steps]
+            lines.append(f"| {env_name} | {name} | " + " | ".join(cells) + " |")
     lines += ["", "Rates: 95% Wilson intervals; means: 95% normal intervals. Path length, steps and energy are over "
               "successful episodes. SPL = success × L* / max(L, L*), L* the exact optimum of the disc robot at any "
               "heading to the goal's success disc (`jaxnav.optimal`, lower-bound model; out and back for the round "

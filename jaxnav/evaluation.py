@@ -41,6 +41,9 @@ def optimal_lengths(maps, params, model: str = "lower") -> np.ndarray:
     return optimal.cached_lengths(maps, params, model)
 
 
+LOC_STEPS = (10, 25, 50, 100, 200, 400)  # steps of an episode at which a pose-belief env's estimate error is kept
+
+
 def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, record: int = 0, stochastic: bool = False,
             transitions: bool = False):
     """Run ``policy(obs [N,20], state [N]) -> actions [N]`` until each robot's first episode ends
@@ -54,8 +57,13 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
     ``obs``, ``action``, ``reward``, ``next_obs`` (the pre-reset observation), ``terminated``,
     ``prop`` (p_t of the state acted in) and ``valid`` (the step belongs to the first episode);
     the demonstrations of ``jaxnav.demos`` are these.
+    An env with ``reports_est_error`` (the pose-belief wrappers of issue 17: ``info["est_error"]``, the
+    distance of the filter's estimate from the true position) also gives ``est_error_at`` [N,
+    len(LOC_STEPS)]: that distance after LOC_STEPS[j] steps of the first episode (its value at the end
+    of the episode if it ended before; NaN beyond ``max_steps``), and ``est_error_end`` [N].
     """
     n = obs.shape[0]
+    est = bool(getattr(env, "reports_est_error", False))  # a pose-belief env: info["est_error"] each step
 
     def body(carry, k):
         obs, state, fin, out, last = carry
@@ -74,6 +82,12 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
                (("success", "success"), ("collision", "collision"), ("timeout", "timeout"),
                 ("path_length", "path_length"), ("energy", "energy"), ("steps", "steps"))}
         out["return"] = ret
+        if est:  # the estimate's error at LOC_STEPS of the first episode, and at its end
+            t = carry[3]["est_t"] + (~fin).astype(jnp.int32)
+            at = (t[:, None] == jnp.asarray(LOC_STEPS)[None, :]) & ~fin[:, None]
+            out["est_t"] = t
+            out["est_error_at"] = jnp.where(at, info["est_error"][:, None], carry[3]["est_error_at"])
+            out["est_error_end"] = jnp.where(done, info["est_error"], carry[3]["est_error_end"])
         # The pose after the step (before an auto-reset), frozen once the first episode has ended.
         end = info["final_pos"] if "final_pos" in info else jnp.where(done[:, None], state.pos, state2.pos)
         pos = jnp.where(fin[:record, None], last, end[:record])
@@ -84,6 +98,9 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
     zero_b = jnp.zeros((n,), bool)
     out0 = {"success": zero_b, "collision": zero_b, "timeout": zero_b, "path_length": zero_f, "energy": zero_f,
             "steps": jnp.zeros((n,), jnp.int32), "return": zero_f}
+    if est:
+        out0.update(est_t=jnp.zeros((n,), jnp.int32), est_error_end=zero_f,
+                    est_error_at=jnp.full((n, len(LOC_STEPS)), jnp.nan, jnp.float32))
     keys = jax.random.split(key, max_steps)
     carry0 = (obs, state, zero_b, out0, state.pos[:record])
     if transitions:
@@ -106,6 +123,11 @@ def rollout(env, params, policy: Callable, obs, state, key, max_steps: int, reco
         traj, trans = jnp.where(after, last[None], buf), None
     traj = jnp.concatenate([state.pos[None, :record], traj], axis=0).transpose(1, 0, 2)
     out["finished"] = fin
+    if est:  # a robot whose episode ended before a checkpoint keeps its last error (it is frozen there)
+        t = out.pop("est_t")
+        cps = jnp.asarray(LOC_STEPS)[None, :]
+        before = fin[:, None] & (t[:, None] < cps) & (cps <= max_steps)
+        out["est_error_at"] = jnp.where(before, out["est_error_end"][:, None], out["est_error_at"])
     return (out, traj, trans) if transitions else (out, traj)
 
 
@@ -270,6 +292,14 @@ def summarize(out: dict, l_opt, l8=None) -> dict:
         res[k + "_successful"] = {"mean": m, "ci95": [lo, hi]}
     m, lo, hi = mean_ci(l_opt[ok])
     res["optimal_length"] = {"mean": m, "ci95": [lo, hi]}
+    if "est_error_at" in out:  # issue 17: the pose estimate's error over the episode (rollout's LOC_STEPS)
+        res["localization"] = {}
+        for j, t in enumerate(LOC_STEPS):
+            e = out["est_error_at"][:, j].astype(np.float64)
+            e = e[np.isfinite(e)]
+            if e.size:
+                res["localization"][str(t)] = {"median_m": float(np.median(e)), "p90_m": float(np.percentile(e, 90)),
+                                               "below_1m": float(np.mean(e < 1.0)), "n": int(e.size)}
     if l8 is not None:
         l8 = np.asarray(l8, np.float64)
         ok8 = np.isfinite(l8) & (l8 > 0)

@@ -1049,6 +1049,8 @@ class LocalizedEnv(EnvWrapper):
     to ride in the state) and the 20-value reactive observation (eq. 5.13) are supported.
     """
 
+    reports_est_error = True  # info["est_error"]: evaluation.rollout keeps it over the episode
+
     def __init__(self, env, params: EnvParams, cfg: LocalizationConfig | None = None, particles: int = 256,
                  prior: str = "uniform", kidnap_at: int | None = None):
         cfg = (cfg or LocalizationConfig(n_headings=36, sensor_model="rays")).validate()

@@ -487,6 +487,43 @@ def test_localized_env_tracks_the_pose_and_sees_a_kidnapping():
             LocalizedEnv(env, params, loc_cfg, **bad)
 
 
+def test_rollout_keeps_the_estimate_error_over_the_episode():
+    """``evaluation.rollout`` on a pose-belief env (``reports_est_error``): ``est_error_at`` equals a
+    step-by-step loop over the same jitted env step and keys (the error after t steps of each robot's
+    first episode; at its end if it ended before t; NaN beyond max_steps), here with a kidnapping at
+    step 20 so the error jumps; ``summarize`` reports its median and the share within 1 m."""
+    import jaxnav
+    from jaxnav import evaluation
+    from jaxnav.localization import LocalizedEnv
+
+    env, params = jaxnav.make("small")
+    params = params.replace(max_steps=60)
+    loc = LocalizedEnv(env, params, LocalizationConfig(n_headings=36, sensor_model="rays"), particles=16,
+                       prior="known", kidnap_at=20)
+    n, key = 6, jax.random.PRNGKey(8)
+    obs, st = jax.jit(jax.vmap(loc.reset, in_axes=(0, None)))(evaluation.heldout_keys(0, n), params)
+    policy = lambda o, s: jax.vmap(lambda q: world.goal_seeking_action(q.pos, q.theta, q.target))(s)
+    out, _ = jax.jit(lambda o, s: evaluation.rollout(loc, params, policy, o, s, key, params.max_steps))(obs, st)
+
+    step = jax.jit(lambda k, o, s: jax.vmap(loc.step, in_axes=(0, 0, 0, None))(jax.random.split(k, n), s,
+                                                                               policy(o, s), params))
+    errs, end = np.full((n, params.max_steps), np.nan), np.full(n, -1)
+    for i, k in enumerate(jax.random.split(key, params.max_steps)):
+        obs, st, _, term, trunc, info = step(k, obs, st)
+        live = end < 0
+        errs[live, i] = np.asarray(info["est_error"])[live]
+        end[live & np.asarray(term | trunc)] = i
+    want = np.full((n, len(evaluation.LOC_STEPS)), np.nan)
+    for j, t in enumerate(evaluation.LOC_STEPS):
+        if t <= params.max_steps:
+            want[:, j] = [errs[r, min(t, end[r] + 1) - 1] for r in range(n)]
+    np.testing.assert_allclose(np.asarray(out["est_error_at"]), want, atol=1e-6)
+    assert np.nanmax(want[:, 2]) > 1.0 and np.nanmin(want[:, 0]) < 0.6, want  # the kidnapping shows
+    res = evaluation.summarize(out, np.full(n, np.nan))
+    assert set(res["localization"]) == {"10", "25", "50"}
+    assert res["localization"]["10"]["below_1m"] == np.mean(want[:, 0] < 1.0)
+
+
 # --------------------------------------------------------------------------------------------
 # Full-size support: pose samplers, the particle estimate, tempering, the readings-driven kidnap
 # term, Q of a continuous pose (benchmarks/localization.py --full-size)
