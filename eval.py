@@ -83,7 +83,7 @@ class Args:
     --planner pf_*: that navigator's filter). Default: as the run was trained (the true pose, or its
     own filter for a run trained on the estimate, ``train.py --nnql.localize``)"""
     particles: Optional[int] = None
-    """with --localize: particles per robot (default 256 for learners, 4096 for --planner pf_*)"""
+    """with --localize: particles per robot (default 256 for learners, 16384 for --planner pf_*)"""
     kidnap_at: Optional[int] = None
     """with --localize: carry every robot to a random free pose at this step of its episode, unknown to its filter"""
     p_kidnap: Optional[float] = None
@@ -133,9 +133,9 @@ def learner_on(algo_name: str, config: dict, env_name: str, trained):
 
 def localize_settings(args) -> dict:
     """``--localize``'s filter settings with their defaults filled in (a learner's ``LocalizedEnv``:
-    256 particles, no kidnap term; a ``--planner pf_*``: 4,096 particles, p_kidnap 0.05)."""
+    256 particles, no kidnap term; a ``--planner pf_*``: 16,384 particles, p_kidnap 0.05)."""
     nav = args.planner is not None
-    return {"prior": args.localize, "particles": args.particles or (4096 if nav else 256), "kidnap_at": args.kidnap_at,
+    return {"prior": args.localize, "particles": args.particles or (16384 if nav else 256), "kidnap_at": args.kidnap_at,
             "p_kidnap": args.p_kidnap if args.p_kidnap is not None else (0.05 if nav else 0.0)}
 
 

@@ -127,7 +127,7 @@ class PFNavEnv(EnvWrapper):
 
     reports_est_error = True  # info["est_error"]: evaluation.rollout keeps it over the episode
 
-    def __init__(self, env, params: EnvParams, particles: int = 4096, prior: str = "uniform", pool: int = 16,
+    def __init__(self, env, params: EnvParams, particles: int = 16384, prior: str = "uniform", pool: int = 16,
                  kidnap_at: int | None = None, p_kidnap: float = 0.05, heading_noise: float = 0.02,
                  step_noise: float = 0.05, memory: int = MEMORY_STEPS):
         fail_unless(isinstance(particles, int) and particles >= 2, f"particles={particles!r}: allowed values are integers >= 2")
