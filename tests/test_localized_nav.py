@@ -285,3 +285,22 @@ def test_a_belief_without_a_heading_explores(nav):
     a_g, a_u, a_e = (np.asarray(f(obs, spread)) for f in (gated, ungated, explore))
     np.testing.assert_array_equal(a_g, a_e)
     assert (a_u != a_e).sum() >= 2, (a_u, a_e)  # the gate decided somewhere
+
+
+def test_belief_shield_blocks_what_the_belief_expects_to_collide():
+    """``belief_blocked``: a 1 m wall block 0.5 m ahead of the robot's rim (rooms' r = 0.5 m, d_col
+    0.05 m, 1 m steps), worked by hand: straight on, ±30° and ±45° come within r + d_col of the
+    block; ±60° pass it 0.62 m from its corner and B steps away. With 3/4 of the belief's weight at
+    that pose (the rest in the open) exactly those five are blocked; with 1/4 none is (the expected
+    collision is under one half)."""
+    _, params = jaxnav.make("rooms")
+    grid = np.zeros((10, 10), np.int8)
+    grid[5, 6] = 1  # the box [6, 7] x [5, 6]
+    m = helpers.map_from_grid(grid, (2.0, 2.0), (8.0, 8.0))
+    pos = jnp.array([[5.0, 5.5]] * 4 + [[2.0, 2.0]] * 4, jnp.float32)
+    theta = jnp.zeros((8,), jnp.float32)
+    fn = jax.jit(lambda w: localized.belief_blocked(Particles(pos=pos, theta=theta, weight=w), m, params))
+    want = np.array([True, True, True, False, True, True, False, False])  # actions 0, 30, 45, 60, -30, -45, -60, B
+    w_wall = jnp.array([3 / 16] * 4 + [1 / 16] * 4)
+    np.testing.assert_array_equal(np.asarray(fn(w_wall)), want)
+    np.testing.assert_array_equal(np.asarray(fn(w_wall[::-1])), np.zeros(8, bool))

@@ -242,6 +242,32 @@ def heading_concentration(parts: Particles, pos: jax.Array, radius: float = 2.0)
     return jnp.hypot(jnp.sum(w * jnp.cos(parts.theta)), jnp.sum(w * jnp.sin(parts.theta))) / total
 
 
+def belief_blocked(parts: Particles, m, params: EnvParams, samples: int = 64, p_block: float = 0.5) -> jax.Array:
+    """[8] bool: the actions whose one step collides on the known map from at least ``p_block`` of the
+    pose belief, the belief's expected collision Σ_s f(s) 1[collide(s, a)] (thesis eq. 4.23 with the
+    collision as R) over ``samples`` particles drawn by a systematic pass over the weights. The rays'
+    shield sees only what lies on the 9 rays and between two adjacent ones of which one hit; a wall's
+    end face between two rays that both miss (a door jamb a step ahead) it cannot see, the map can,
+    and while the robot is not yet localized the part of its belief near the true pose still knows
+    it. It adds to the rays' shield and never removes from it; a belief concentrated on a wrong place
+    blocks moves that are free (measured: ``make_policy``'s ``belief_shield``)."""
+    cdf = jnp.cumsum(parts.weight)
+    ptr = (jnp.arange(samples, dtype=jnp.float32) + 0.5) / samples * cdf[-1]
+    idx = jnp.minimum(jnp.searchsorted(cdf, ptr, side="right"), parts.weight.shape[0] - 1)
+    dummy = _no_discs()
+
+    def hits(o, th):
+        def one(a):
+            nxt = o + world.STEP_SIGN[a] * params.step_length * jnp.stack(
+                [jnp.cos(th + world.TURNS[a]), jnp.sin(th + world.TURNS[a])])
+            return (world.clearance(nxt, m, dummy, params) <= params.d_col) | world.swept_collision(o, nxt, m, params)
+
+        return jax.vmap(one)(jnp.arange(NUM_ACTIONS))
+
+    hit = jax.vmap(hits)(parts.pos[idx], parts.theta[idx])  # [samples, 8]
+    return jnp.mean(hit.astype(jnp.float32), axis=0) >= p_block
+
+
 def wedge_blocked(z: jax.Array, params: EnvParams, cfg: QMDPConfig) -> jax.Array:
     """bool [8]: the actions whose swept step comes within d_col + margin of ``wedge_points``."""
     pts, ok = wedge_points(z, params)
@@ -289,7 +315,8 @@ def wall_explore_action(z: jax.Array, params: EnvParams, cfg: QMDPConfig, keep: 
 
 def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: int = 256, agree_tol: float | None = 0.5,
                 agree_rays: int = 7, explore: str = "walls", keep: float = 2.0, use_memory: bool = True,
-                monitor: bool = True, wedges: bool = True, min_heading_conc: float = MIN_HEADING_CONC):
+                monitor: bool = True, wedges: bool = True, min_heading_conc: float = MIN_HEADING_CONC,
+                belief_shield: bool = False):
     """``policy(obs [N, ...], state [N]) -> actions [N]``: ``qmdp.particle_action`` on each robot's
     belief with the cost-to-go of its current leg (rules in the module docstring).
 
@@ -305,7 +332,9 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
     wedges between rays (``wedge_blocked``), for every action the robot takes; ``monitor``: explore
     while the progress monitor distrusts the estimate (``PFNavState.calm`` > 0); ``min_heading_conc``:
     explore while the particles within 2 m of the estimate have a heading concentration below it
-    (0: off).
+    (0: off); ``belief_shield``: also block the actions that collide on the known map from at least
+    half of the pose belief (``belief_blocked``; off by default: on the 32 rooms and maze maps of
+    docs/LOCALIZATION.md it removed rooms' one collision but cost SPL 0.09 / 0.05 and localization).
 
     ``explore``: ``"walls"`` (``wall_explore_action`` with ``keep`` m) or ``"open"``
     (``qmdp.explore_action``, the benchmark's rule). Measured on 32 held-out maps a family, 4,096
@@ -324,6 +353,8 @@ def make_policy(env: PFNavEnv, params: EnvParams, rule: str = "mode", samples: i
         mb = memory_blocked(s, params, cfg) if use_memory else jnp.zeros((NUM_ACTIONS,), bool)
         if wedges:
             mb = mb | wedge_blocked(z, params, cfg)
+        if belief_shield:
+            mb = mb | belief_blocked(s.parts, s.map, params)
         a = particle_action(params, s.map, v, s.parts, z, cfg, samples, extra_blocked=mb)
         fallback = (wall_explore_action(z, params, cfg, keep, mb) if explore == "walls"
                     else explore_action(z, params, cfg, walls=True, extra_blocked=mb))
