@@ -230,7 +230,9 @@ def main(argv=None):
             both_inf = np.isinf(l_vi) & np.isinf(l_ref[b]) & (np.sign(l_vi) == np.sign(l_ref[b]))
             # a start cut off on the planning grid (its inflation can close a gap the world leaves open, as on
             # scenes/tiny.txt) is +inf in both: equal, not inf - inf = nan
-            row["lstar_max_abs_diff_vs_fast_distance"] = float(np.max(np.where(both_inf, 0.0, np.abs(l_vi - l_ref[b]))))
+            with np.errstate(invalid="ignore"):  # inf - inf where both_inf: masked out
+                diff = np.where(both_inf, 0.0, np.abs(l_vi - l_ref[b]))
+            row["lstar_max_abs_diff_vs_fast_distance"] = float(np.max(diff))
             row["starts_unreachable_on_grid"] = int(np.sum(both_inf))
             if not row["lstar_max_abs_diff_vs_fast_distance"] < 1e-3:
                 raise AssertionError(f"value iteration's L* differs from fast_distance: {row}")
