@@ -51,7 +51,8 @@ from jaxnav.checks import fail_unless
 from jaxnav.env import EnvWrapper
 from jaxnav.localization import (LocalizationConfig, Localizer, Particles, PoseModel, _no_discs, particle_estimate,
                                  particle_localized)
-from jaxnav.planners.qmdp import QMDPConfig, explore_action, particle_action, points_clearance, wall_clearance
+from jaxnav.planners.qmdp import (QMDPConfig, explore_action, particle_action, points_clearance, sample_indices,
+                                  step_position, wall_clearance)
 from jaxnav.planners.vi_planner import VIPlanner
 from jaxnav.types import ACTION_B, NUM_ACTIONS, EnvParams, EnvStateView, tree_select
 
@@ -251,15 +252,12 @@ def belief_blocked(parts: Particles, m, params: EnvParams, samples: int = 64, p_
     and while the robot is not yet localized the part of its belief near the true pose still knows
     it. It adds to the rays' shield and never removes from it; a belief concentrated on a wrong place
     blocks moves that are free (measured: ``make_policy``'s ``belief_shield``)."""
-    cdf = jnp.cumsum(parts.weight)
-    ptr = (jnp.arange(samples, dtype=jnp.float32) + 0.5) / samples * cdf[-1]
-    idx = jnp.minimum(jnp.searchsorted(cdf, ptr, side="right"), parts.weight.shape[0] - 1)
+    idx = sample_indices(parts.weight, samples)
     dummy = _no_discs()
 
     def hits(o, th):
         def one(a):
-            nxt = o + world.STEP_SIGN[a] * params.step_length * jnp.stack(
-                [jnp.cos(th + world.TURNS[a]), jnp.sin(th + world.TURNS[a])])
+            nxt = step_position(o, th, a, params)
             return (world.clearance(nxt, m, dummy, params) <= params.d_col) | world.swept_collision(o, nxt, m, params)
 
         return jax.vmap(one)(jnp.arange(NUM_ACTIONS))

@@ -120,13 +120,25 @@ def q_table(loc: Localizer, model: PoseModel, v: jax.Array, cfg: QMDPConfig = QM
     return jax.lax.map(per_action, jnp.arange(NUM_ACTIONS))
 
 
+def step_position(o: jax.Array, theta: jax.Array, a, params) -> jax.Array:
+    """The position after action ``a`` from the pose (o, theta): eq. 5.12's noise-free step."""
+    return o + world.STEP_SIGN[a] * params.step_length * geometry.unit(world.wrap_angle(theta + world.TURNS[a]))
+
+
+def sample_indices(weight: jax.Array, samples: int) -> jax.Array:
+    """Indices [samples] of a particle belief's weights [P] by a deterministic systematic pass
+    (pointers (i + ½) / M into their CDF): the sample ``particle_action``'s QMDP rule averages over."""
+    cdf = jnp.cumsum(weight)
+    ptr = (jnp.arange(samples, dtype=jnp.float32) + 0.5) / samples * cdf[-1]
+    return jnp.minimum(jnp.searchsorted(cdf, ptr, side="right"), weight.shape[0] - 1)
+
+
 def _move_cost(p, m, v, a, theta, o, cfg: QMDPConfig, grown, margin, collision_test: bool):
     """Q of action ``a`` from the pose (o, theta): one noise-free step, then the cost-to-go, the
     blocked-cell and (``collision_test``) swept-collision penalties and the turn tie-break."""
     res = float(p.resolution)
     h, w = v.shape
-    th = world.wrap_angle(theta + world.TURNS[a])
-    nxt = o + world.STEP_SIGN[a] * p.step_length * geometry.unit(th)
+    nxt = step_position(o, theta, a, p)
     ctg = cost_to_go(v, nxt, res)
     cell = jnp.clip(jnp.floor(nxt[::-1] / res).astype(jnp.int32), 0, jnp.array([h - 1, w - 1]))
     blocked = ~jnp.isfinite(v[cell[0], cell[1]]) | ~jnp.isfinite(ctg)
@@ -178,9 +190,7 @@ def particle_action(params, m, v: jax.Array, parts, z: jax.Array, cfg: QMDPConfi
     pos, theta = particle_estimate(parts, v.shape, res)
     localized = particle_localized(parts, v.shape, res, cfg.explore_spread, cfg.localized_mass)
     if cfg.rule == "qmdp":
-        cdf = jnp.cumsum(parts.weight)
-        ptr = (jnp.arange(samples, dtype=jnp.float32) + 0.5) / samples * cdf[-1]
-        idx = jnp.minimum(jnp.searchsorted(cdf, ptr, side="right"), parts.weight.shape[0] - 1)
+        idx = sample_indices(parts.weight, samples)
         q = jax.vmap(lambda o, t: pose_q(params, m, v, o, t, cfg, collision_test))(parts.pos[idx], parts.theta[idx])
         cost = jnp.mean(q, axis=0)
     else:
