@@ -89,6 +89,9 @@ class Args:
     p_kidnap: Optional[float] = None
     """with --localize: the filter's kidnap term (LocalizationConfig.p_kidnap; 0.01 lets it find a kidnapped
     robot); default 0 for learners, 0.05 for --planner pf_* (its poses drawn by the readings)"""
+    free_space_step: Optional[float] = None
+    """with --planner pf_*: the filter also scores readings at R by the free space along the ray, sampled every
+    this many m (LocalizationConfig.free_space_step; default 1.0; 0 = off, the plain likelihood field)"""
 
 
 MAX_ANIMATE = 8  # episodes side by side in one animation
@@ -133,10 +136,19 @@ def learner_on(algo_name: str, config: dict, env_name: str, trained):
 
 def localize_settings(args) -> dict:
     """``--localize``'s filter settings with their defaults filled in (a learner's ``LocalizedEnv``:
-    256 particles, no kidnap term; a ``--planner pf_*``: 16,384 particles, p_kidnap 0.05)."""
+    256 particles, no kidnap term; a ``--planner pf_*``: 16,384 particles, p_kidnap 0.05, the free-space score
+    of readings at R every 1 m)."""
     nav = args.planner is not None
     return {"prior": args.localize, "particles": args.particles or (16384 if nav else 256), "kidnap_at": args.kidnap_at,
-            "p_kidnap": args.p_kidnap if args.p_kidnap is not None else (0.05 if nav else 0.0)}
+            "p_kidnap": args.p_kidnap if args.p_kidnap is not None else (0.05 if nav else 0.0),
+            **({"free_space_step": _free_space_default() if args.free_space_step is None else args.free_space_step}
+               if nav else {})}
+
+
+def _free_space_default() -> float:
+    from jaxnav.planners.localized import FREE_SPACE_STEP
+
+    return FREE_SPACE_STEP
 
 
 def localized(lrn, args):
@@ -222,6 +234,14 @@ def _main(argv=None) -> int:
     args = tyro.cli(Args, args=argv)
     localize_given = args.localize is not None
     args = dataclasses.replace(args, localize=args.localize or "none")
+    if args.free_space_step is not None:
+        from jaxnav.planners.navigators import POSE_BELIEF
+
+        if args.planner not in POSE_BELIEF:
+            return fail(f"--free-space-step: allowed only with --planner {' / '.join(POSE_BELIEF)} (a learner's filter "
+                        f"casts exact rays, which score readings at R already)")
+        if not (math.isfinite(args.free_space_step) and args.free_space_step >= 0):
+            return fail(f"--free-space-step={args.free_space_step}: allowed values are numbers >= 0 (m; 0 = off)")
     if args.planner is not None:
         if args.run is not None or args.checkpoint is not None:
             return fail(f"--planner={args.planner!r} evaluates a navigator without a checkpoint: give it or a run folder, not both")
@@ -514,6 +534,8 @@ def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
         lz = r["localize"]
         head += [f"The pose is not known (issue 17): Monte Carlo localization, prior `{lz['prior']}`, {lz['particles']:,} "
                  f"particles per robot, kidnap term p = {lz['p_kidnap']}"
+                 + (f", free-space score of readings at R every {lz['free_space_step']} m" if lz.get("free_space_step")
+                    else "")
                  + (" (the run's own filter: it was trained on the estimate)" if lz.get("from") else "")
                  + (f", every robot carried to a random free pose at step {lz['kidnap_at']}" if lz.get("kidnap_at") is not None
                     else "") + ".", ""]

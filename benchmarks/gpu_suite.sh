@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue16j issue16k issue17g issue17h issue16m (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue16j issue16k issue17g issue17h issue17i issue16m (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -205,6 +205,13 @@ for s in "${steps[@]}"; do
       cp /tmp/ev16m/report.md "benchmarks/results/eval_pf_mode_halls_256maps_issue16m_$tag.md" 2>/dev/null
       cp /tmp/ev16m/eval.json "benchmarks/results/eval_pf_mode_halls_256maps_issue16m_$tag.json" 2>/dev/null
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue16m.tar" benchmarks/results/*issue16m* 2>/dev/null; fi ;;
+    issue17i)  # (~420 s) issue 17: the exact histogram filter beside the pf_mode navigator's particles on the same
+      # paths (benchmarks.localization_bound: which part of the unknown-start gap is the readings', which the filter's);
+      # issue 19: the thesis preset with 1,024 robots (benchmarks.thesis_run --n-envs 1024, 2 seeds)
+      run 260 python3 -m benchmarks.localization_bound --families halls rooms maze --maps 64 --batch 32 --steps 400 \
+        --cell-factor 2 --name localization_bound_issue17i
+      run 300 python3 -m benchmarks.thesis_run --n-envs 1024 --seeds 2 --name thesis_run_n1024_issue17i
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17i.tar" benchmarks/results/*issue17i* 2>/dev/null; fi ;;
     issue16j|issue16k)  # issue16k, the shortest call (~340 s): issue 16's missing 1,000-map rows (the learner and the
       # belief planner on rooms-250 and serpentine-250, the planner on clutter-250; the checkpoint in ckpt/default_halls)
       # and issue 17's filter throughput; issue16j (~520 s) adds the guided step at larger N and the default run timed

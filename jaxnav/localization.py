@@ -45,7 +45,15 @@ The POMDP {S, A, T, O, Z, R} of the thesis, for one map that the robot knows and
   obstacle or border. The score is precomputed per map at ``field_factor`` samples per cell (exact
   point–box distances there) and interpolated bilinearly: 4 gathers per ray, no transcendental. A
   reading at R (no return) carries no information in this model and is left out (Thrun, Burgard,
-  Fox, *Probabilistic Robotics* §6.4).
+  Fox, *Probabilistic Robotics* §6.4). With ``free_space_step`` > 0 it is scored too: a ray that read
+  R saw nothing along its length, so the field's distance at points every ``free_space_step`` m
+  along it (from the rim to R - ``free_space_margin``) should stay clear; its score is
+  ``log(ε + (1 - ε) min(1, d_min / free_space_margin))``, d_min the least of those distances (each
+  the field's nearest sample: one gather, not four) and
+  ε = p_dropout + p_outlier (>= 1e-3): ~log ε for a pose whose ray would have hit a wall, 0 for one
+  whose ray runs clear (the exact-ray model's ``p_dropout + p_g (1 - Φ((R - e)/σ))``, thresholded).
+  A sample inside a box has distance 0, so a wall at least ``free_space_step`` thick that the ray
+  crosses is always found.
 
 The filters:
 
@@ -142,6 +150,9 @@ class LocalizationConfig:
       lands near the true pose and heading once in ~10^6 draws on a 120 m map; drawn by the readings,
       the injected poses are the ones the current scan supports (Thrun et al., *Probabilistic
       Robotics* §8.3.5, with a sensor-driven proposal as in Mixture-MCL). Particles only.
+    free_space_step, free_space_margin: the likelihood field's free-space score of a reading at R
+      (module docstring; m; 0 = off: a reading at R scores 0, as before). ~``(R - margin) / step``
+      lookups more per ray at R.
     p_kidnap_localized: the readings-driven kidnap term's p while the particles are localized (at
       least ``localized_mass`` of the weight within ``localized_radius`` m of ``particle_estimate``;
       None = ``p_kidnap`` always). A high p speeds the global search (the true pose keeps being
@@ -169,6 +180,8 @@ class LocalizationConfig:
     p_kidnap_localized: float | None = None
     localized_radius: float = 2.0
     localized_mass: float = 0.5
+    free_space_step: float = 0.0
+    free_space_margin: float = 0.5
 
     def validate(self) -> "LocalizationConfig":
         need = checker(self, "LocalizationConfig.")
@@ -195,6 +208,10 @@ class LocalizationConfig:
              "floats > 0")
         need(isinstance(self.localized_mass, (int, float)) and 0.0 < self.localized_mass <= 1.0, "localized_mass",
              "floats in (0, 1]")
+        need(isinstance(self.free_space_step, (int, float)) and self.free_space_step >= 0.0
+             and math.isfinite(self.free_space_step), "free_space_step", "floats >= 0 (m; 0 = off)")
+        need(isinstance(self.free_space_margin, (int, float)) and self.free_space_margin > 0.0, "free_space_margin",
+             "floats > 0 (m)")
         return self
 
 
@@ -543,6 +560,15 @@ class Localizer:
         upper = (1 - fu) * g(j0 + 1, i0) + fu * g(j0 + 1, i0 + 1)
         return (1 - fv) * lower + fv * upper
 
+    def field_nearest(self, field: jax.Array, pts: jax.Array) -> jax.Array:
+        """The field's value at the sample nearest to each point [..., 2] (one gather; clamped to the
+        map): off by at most half a sample diagonal, ~0.35 m with the default 2 samples per 1 m cell."""
+        f, res = self.cfg.field_factor, float(self.params.resolution)
+        hh, ww = field.shape
+        i = jnp.clip(jnp.round(pts[..., 0] * (f / res)), 0, ww - 1).astype(jnp.int32)
+        j = jnp.clip(jnp.round(pts[..., 1] * (f / res)), 0, hh - 1).astype(jnp.int32)
+        return field[j, i]
+
     def model(self, m: Map, histogram: bool = True) -> PoseModel:
         """The ``PoseModel`` of map ``m``. ``histogram`` (static): build the table of noise-free
         readings of every state that the histogram filter with ``sensor_model="rays"`` scores
@@ -629,7 +655,31 @@ class Localizer:
         ey = y[None, :, :, None] + reach * d[:, None, None, :, 1]
         ex, ey = jnp.broadcast_arrays(ex, ey)  # [n, H, W, R]
         ll = self.field_lookup(model.field_ll, jnp.stack([ex, ey], -1))
-        return jnp.sum(jnp.where(z >= rm.max_range * (1.0 - _AT_END), 0.0, ll), axis=-1)
+        ll = jnp.where(z >= rm.max_range * (1.0 - _AT_END), 0.0, ll)
+        if self.cfg.free_space_step > 0.0:
+            origin = jnp.broadcast_arrays(x[None, :, :, None], y[None, :, :, None])
+            origin = jnp.stack([jnp.broadcast_to(o, ex.shape) for o in origin], -1)  # [n, H, W, R, 2]
+            dirs = jnp.broadcast_to(d[:, None, None], ex.shape + (2,))
+            ll = ll + self.free_space_log_likelihood(model, origin, dirs, z)
+        return jnp.sum(ll, axis=-1)
+
+    def free_space_offsets(self) -> np.ndarray:
+        """Distances (m, from the robot's centre) of the free-space samples along a ray at R."""
+        p, c = self.params, self.cfg
+        far = float(p.max_range) - c.free_space_margin
+        k = max(1, int(math.ceil(far / c.free_space_step)))
+        return float(p.robot_radius) + far * np.arange(1, k + 1) / k
+
+    def free_space_log_likelihood(self, model: PoseModel, origin: jax.Array, dirs: jax.Array, z: jax.Array) -> jax.Array:
+        """The free-space score per ray [..., R] (module docstring) of rays from ``origin`` [..., R, 2]
+        along ``dirs`` [..., R, 2] with readings ``z`` [R]: 0 where the reading is not at R."""
+        rm, c = self.readings, self.cfg
+        s = jnp.asarray(self.free_space_offsets(), jnp.float32)
+        pts = origin[..., None, :] + s[:, None] * dirs[..., None, :]  # [..., R, k, 2]
+        dmin = jnp.min(self.field_nearest(model.field, pts), axis=-1)
+        eps = max(rm.p_dropout + rm.p_outlier, 1e-3)
+        free = jnp.log(eps + (1.0 - eps) * jnp.clip(dmin / c.free_space_margin, 0.0, 1.0))
+        return jnp.where(z >= rm.max_range * (1.0 - _AT_END), free, 0.0)
 
     def _posterior(self, model: PoseModel, pred: jax.Array, z: jax.Array):
         """(f ∝ Z ⊙ pred normalized, log Σ Z ⊙ pred), stably in log space."""
@@ -802,7 +852,10 @@ class Localizer:
         d = jax.vmap(lambda t: sensors.ray_directions(t, p.num_rays, p.ray_fov_deg))(theta)  # [P, R, 2]
         ends = pos[:, None, :] + (z + p.robot_radius)[None, :, None] * d
         ll = self.field_lookup(model.field_ll, ends)  # [P, R]: the precomputed log-likelihood field, interpolated
-        return jnp.sum(jnp.where(z[None, :] >= rm.max_range * (1.0 - _AT_END), 0.0, ll), axis=-1)
+        ll = jnp.where(z[None, :] >= rm.max_range * (1.0 - _AT_END), 0.0, ll)
+        if self.cfg.free_space_step > 0.0:
+            ll = ll + self.free_space_log_likelihood(model, jnp.broadcast_to(pos[:, None, :], d.shape), d, z)
+        return jnp.sum(ll, axis=-1)
 
     def reweight(self, model: PoseModel, p: Particles, z: jax.Array) -> Particles:
         """Weights ∝ weight × Z(o | pose), normalized (a particle's share of eq. 4.20's numerator);

@@ -48,6 +48,7 @@ SMOKE = {
     "dp_throughput": ["--quick", "--profile", TINY, "--batch-sizes", "8", "--slip-batch", "1"],  # vmapped + B = 1
     "mjx_throughput": ["--quick", "--n-envs", "4"],  # one N: one rollout compile per backend (quick: 4 16)
     "localization": ["--quick", "--rules", "qmdp", "--filters", "--kidnap-at", "5", "--p-kidnap", "0.01"],
+    "localization_bound": ["--quick"],  # TINY, 2 robots, 12 steps, 256 particles
     "step_profile": ["--quick"],
     "irl_agreement": ["--quick", "--move-feature", "yes", "--env", TINY],
     "train_matrix": ["--quick", "--obs", "reactive", "--retrain", "--train", TINY, "--test", TINY],
@@ -146,3 +147,21 @@ def test_demonstrations_budget_figure(tmp_path, monkeypatch):
     paths = budget_figure(rows, args, str(tmp_path / "sweep_cpu.md"))
     assert paths == [str(tmp_path / "sweep_cpu.png")] and (tmp_path / "sweep_cpu.png").stat().st_size > 1000
     assert budget_figure(rows[:1], args, str(tmp_path / "one_cpu.md")) == []
+
+
+def test_localization_bound_takes_the_error_at_the_episode_end(monkeypatch):
+    """``at_steps``: after t steps of the first episode, or at its last step if it ended before (by hand)."""
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(ROOT))
+    from benchmarks.localization_bound import at_steps
+
+    live = np.array([[1, 1], [1, 1], [1, 0], [0, 0]], bool)  # robot 0 drives 3 steps, robot 1 two
+    err = np.array([[9.0, 8.0], [7.0, 6.0], [5.0, -1.0], [-1.0, -1.0]])
+    out = {"live": live, "pf_err": err, "hist_err": err + 100, "hist_mass1": err / 10}
+    rows = at_steps(out, [1, 2, 4, 5])
+    assert sorted(rows) == [1, 2, 4]  # t = 5 is past the 4 steps run
+    np.testing.assert_array_equal(rows[1]["pf_err"], [9.0, 8.0])
+    np.testing.assert_array_equal(rows[2]["pf_err"], [7.0, 6.0])
+    np.testing.assert_array_equal(rows[4]["pf_err"], [5.0, 6.0])  # each robot's last live step
+    np.testing.assert_array_equal(rows[4]["hist_err"], [105.0, 106.0])

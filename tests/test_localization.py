@@ -776,3 +776,46 @@ def test_pose_q_equals_q_table_and_particle_action():
 def dataclasses_replace(cfg, slack, rule=None):
     import dataclasses as _dc
     return _dc.replace(cfg, pose_slack=slack if slack is not None else cfg.pose_slack, rule=rule or cfg.rule)
+
+
+def test_free_space_score_of_readings_at_r_by_hand():
+    """The likelihood field's free-space score (``free_space_step``), worked by hand on a 24 x 12 room with
+    a 3 m thick wall at x in [8, 11): ray 0 from (4.5, 5.5) heading 0 reads R although the wall is 3 m
+    ahead: its samples at 5.9 ... 10.5 m lie inside the wall (distance 0), so it costs exactly log ε,
+    ε = p_dropout + p_outlier; from (13.5, 5.5) the ray runs clear (>= 3.5 m from everything): 0. Rays that
+    hit score as without the term. And the histogram's table of the score (``log_likelihood``, every
+    state) equals the particles' at the states' poses: two code paths, one model."""
+    grid = np.zeros((12, 24), np.int8)
+    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 1
+    grid[3:9, 8:11] = 1
+    m = map_from_grid(grid, (2.5, 2.5), (20.5, 2.5), max_boxes=8)
+    params = EnvParams(max_range=6.0)
+    on = Localizer(params, LocalizationConfig(n_headings=8, sensor_model="field", sigma_min=1.0, free_space_step=1.0))
+    off = Localizer(params, LocalizationConfig(n_headings=8, sensor_model="field", sigma_min=1.0))
+    np.testing.assert_allclose(on.free_space_offsets(), 0.5 + 5.5 * np.arange(1, 7) / 6)
+    model = jax.jit(lambda mm: on.model(mm, histogram=False))(m)
+    pos = jnp.array([[4.5, 5.5], [13.5, 5.5]], jnp.float32)
+    theta = jnp.zeros((2,), jnp.float32)
+    pll = jax.jit(lambda lo, p, t, z: lo.particle_log_likelihood(model, p, t, z), static_argnums=0)
+    eps = 0.02  # p_dropout 0 + p_outlier 0.02
+    dirs = sensors.ray_directions(jnp.float32(0.0), params.num_rays, params.ray_fov_deg)  # [9, 2]
+    for i, want in ((0, math.log(eps)), (1, 0.0)):
+        e = np.asarray(off.expected_readings(m, pos[i], theta[i]))
+        z = jnp.asarray(e).at[0].set(params.max_range)
+        term = np.asarray(on.free_space_log_likelihood(model, jnp.broadcast_to(pos[i], (9, 2)), dirs, z))
+        np.testing.assert_allclose(term[0], want, atol=1e-5)
+        hit = e < params.max_range
+        hit[0] = False
+        assert np.all(term[hit] == 0.0)  # a ray that hit is scored by its end point only
+        diff = pll(on, pos[i:i + 1], theta[i:i + 1], z) - pll(off, pos[i:i + 1], theta[i:i + 1], z)
+        np.testing.assert_allclose(np.asarray(diff), [term.sum()], atol=1e-5)  # the score adds to the field's
+    # every state: the histogram's field branch against the particle branch at the state's pose
+    z = jnp.asarray(off.expected_readings(m, pos[0], theta[0])).at[jnp.array([0, 4])].set(params.max_range)
+    table = np.asarray(jax.jit(lambda zz: on.log_likelihood(model, zz))(z))  # [8, 12, 24]
+    x, y = on.centres(grid.shape)
+    k, r, c = np.meshgrid(np.arange(8), np.arange(12), np.arange(24), indexing="ij")
+    pts = jnp.stack([jnp.asarray(x)[r.ravel(), c.ravel()], jnp.asarray(y)[r.ravel(), c.ravel()]], -1)
+    ref = np.asarray(pll(on, pts, on.headings[k.ravel()], z)).reshape(table.shape)
+    free = grid == 0
+    np.testing.assert_allclose(table[:, free], ref[:, free], rtol=1e-5, atol=1e-4)
+    assert np.any(table[:, free] < np.asarray(jax.jit(lambda zz: off.log_likelihood(model, zz))(z))[:, free] - 1.0)

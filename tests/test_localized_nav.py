@@ -145,12 +145,18 @@ def test_eval_py_pf_planner(tmp_path, capsys, monkeypatch):
                     "--batch", "2", "--no-round-trip", "--out", str(out)]) == 0
     report = json.loads((out / "eval.json").read_text())
     assert report["planner"] == "pf_greedy"
-    assert report["localize"] == {"prior": "known", "particles": 32, "kidnap_at": None, "p_kidnap": 0.05}
-    assert "Monte Carlo localization, prior `known`, 32 particles" in (out / "report.md").read_text()
+    assert report["localize"] == {"prior": "known", "particles": 32, "kidnap_at": None, "p_kidnap": 0.05,
+                                  "free_space_step": 1.0}
+    md = (out / "report.md").read_text()
+    assert "Monte Carlo localization, prior `known`, 32 particles" in md and "free-space score of readings at R every 1.0 m" in md
     capsys.readouterr()
     for argv, msg in [(["--planner", "pf_mode", "--env", ENV], "acts on a pose belief: give --localize uniform"),
                       (["--planner", "value_iteration", "--env", ENV, "--localize", "uniform"],
-                       "--localize: allowed only with a checkpoint or --planner pf_mode")]:
+                       "--localize: allowed only with a checkpoint or --planner pf_mode"),
+                      (["--planner", "value_iteration", "--env", ENV, "--free-space-step", "1"],
+                       "--free-space-step: allowed only with --planner pf_mode"),
+                      (["--planner", "pf_mode", "--env", ENV, "--localize", "uniform", "--free-space-step", "-1"],
+                       "--free-space-step=-1.0: allowed values are numbers >= 0")]:
         assert ev.main(argv) == 2
         assert msg in capsys.readouterr().err
     env, params = jaxnav.make(ENV)

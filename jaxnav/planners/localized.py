@@ -4,7 +4,8 @@ localization, as an env wrapper for ``eval.py --planner pf_mode|pf_qmdp|pf_greed
 with the true pose).
 
 The map is known, the pose is not. Each robot carries a particle belief of its pose
-(``localization.Localizer``: the likelihood-field sensor model, the env's motion model with a little
+(``localization.Localizer``: the likelihood-field sensor model with the free-space score of readings
+at R, the env's motion model with a little
 filter-side noise, the kidnap term carried by poses drawn by the readings, tempering to a minimum
 ESS: the filter of ``benchmarks.localization --full-size``); at the episode start it is the uniform
 prior over free space corrected by the first readings (``Localizer.global_particles``, a pool of
@@ -63,6 +64,7 @@ STALL_STEPS = 50  # steps without progress on the estimate's plan before the est
 STALL_EXPLORE = 40  # steps of exploring along the walls that a stall orders
 MIN_HEADING_CONC = 0.9  # act on the estimate only when its headings agree this well
 PRIORS = ("uniform", "known")
+FREE_SPACE_STEP = 1.0  # m: the filter's free-space score of readings at R (LocalizationConfig.free_space_step)
 
 
 @struct.dataclass
@@ -105,14 +107,15 @@ def carry_points(pts: jax.Array, action: jax.Array, params: EnvParams) -> jax.Ar
     return jnp.stack([x, y], -1)
 
 
-def filter_config(particles: int, p_kidnap: float = 0.05) -> LocalizationConfig:
-    """The particle filter of the navigators (``benchmarks.localization --full-size``'s defaults):
+def filter_config(particles: int, p_kidnap: float = 0.05, free_space_step: float = 0.0) -> LocalizationConfig:
+    """The particle filter of the navigators (``benchmarks.localization --full-size``'s defaults, plus
+    the free-space score every ``free_space_step`` m, which that benchmark leaves off):
     36 headings, the likelihood field with σ = 1 m, the kidnap term ``p_kidnap`` (0.005 once
     localized) carried by min(4,096, particles / 4) poses drawn by the readings each step, tempering
     to an ESS >= 0.1 × particles."""
     return LocalizationConfig(n_headings=36, sensor_model="field", sigma_min=1.0, p_kidnap=float(p_kidnap),
                               min_ess=0.1, inject_pool=max(1, min(4096, particles // 4)) if p_kidnap > 0 else 0,
-                              p_kidnap_localized=0.005 if p_kidnap > 0 else None)
+                              p_kidnap_localized=0.005 if p_kidnap > 0 else None, free_space_step=float(free_space_step))
 
 
 class PFNavEnv(EnvWrapper):
@@ -123,14 +126,18 @@ class PFNavEnv(EnvWrapper):
     ``kidnap_at``: at that step the robot is carried to a random free pose (clearance >= 0.5 m,
     heading uniform) that the filter is not told; ``p_kidnap``: the filter's kidnap term;
     ``heading_noise`` (rad) / ``step_noise`` (fraction): the filter's motion noise (the env's own
-    motion may be noise-free; particles moved without noise never spread again after resampling).
+    motion may be noise-free; particles moved without noise never spread again after resampling);
+    ``free_space_step`` (m; 0 = off): the filter's free-space score of readings at R
+    (``LocalizationConfig.free_space_step``). Measured on 32 held-out halls maps: within 1 m after 100
+    steps 25 -> 47% of the robots, success 96.9 -> 100%, SPL 0.485 -> 0.581, 1.7x the time
+    (docs/LOCALIZATION.md).
     """
 
     reports_est_error = True  # info["est_error"]: evaluation.rollout keeps it over the episode
 
     def __init__(self, env, params: EnvParams, particles: int = 16384, prior: str = "uniform", pool: int = 16,
                  kidnap_at: int | None = None, p_kidnap: float = 0.05, heading_noise: float = 0.02,
-                 step_noise: float = 0.05, memory: int = MEMORY_STEPS):
+                 step_noise: float = 0.05, memory: int = MEMORY_STEPS, free_space_step: float = FREE_SPACE_STEP):
         fail_unless(isinstance(particles, int) and particles >= 2, f"particles={particles!r}: allowed values are integers >= 2")
         fail_unless(prior in PRIORS, f"prior={prior!r}: allowed values are {', '.join(map(repr, PRIORS))}")
         fail_unless(isinstance(pool, int) and pool >= 1, f"pool={pool!r}: allowed values are integers >= 1")
@@ -142,7 +149,7 @@ class PFNavEnv(EnvWrapper):
         self.env, self.n_particles, self.prior, self.pool, self.kidnap_at = env, particles, prior, pool, kidnap_at
         self.memory = memory
         fp = params.replace(heading_noise=float(heading_noise), step_noise=float(step_noise))
-        self.loc = Localizer(fp, filter_config(particles, p_kidnap).validate())
+        self.loc = Localizer(fp, filter_config(particles, p_kidnap, free_space_step).validate())
 
     def _z(self, obs: jax.Array, params: EnvParams) -> jax.Array:
         return obs[:params.num_rays] * params.max_range
