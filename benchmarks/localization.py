@@ -64,6 +64,9 @@ def parse_args(argv=None):
     g.add_argument("--pf-sigma", type=float, default=1.0,
                    help="LocalizationConfig.sigma_min (m): the likelihood field's σ (noise-free sensors: σ = sigma_min)")
     g.add_argument("--pf-p-kidnap", type=float, default=0.05, help="LocalizationConfig.p_kidnap of the filter")
+    g.add_argument("--pf-free-space-step", type=float, default=0.0,
+                   help="LocalizationConfig.free_space_step (m): score readings at R by the free space along the ray "
+                        "(0: off, as the committed full-size tables; the eval.py navigators use 1.0)")
     g.add_argument("--pf-min-ess", type=float, default=0.1,
                    help="LocalizationConfig.min_ess: adaptive tempering of the likelihood (0: off)")
     g.add_argument("--pf-inject-pool", type=int, default=4096,
@@ -380,7 +383,8 @@ def fullsize_localizer(params, args, inject_pool=None):
     cfg = LocalizationConfig(n_headings=args.n_headings, sensor_model="field", sigma_min=args.pf_sigma,
                              p_kidnap=args.pf_p_kidnap, min_ess=args.pf_min_ess,
                              inject_pool=args.pf_inject_pool if inject_pool is None else inject_pool,
-                             p_kidnap_localized=args.pf_p_kidnap_localized or None, localized_mass=args.localized_mass)
+                             p_kidnap_localized=args.pf_p_kidnap_localized or None, localized_mass=args.localized_mass,
+                             free_space_step=args.pf_free_space_step)
     return Localizer(fp, cfg)
 
 

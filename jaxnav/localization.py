@@ -181,7 +181,7 @@ class LocalizationConfig:
     localized_radius: float = 2.0
     localized_mass: float = 0.5
     free_space_step: float = 0.0
-    free_space_margin: float = 0.5
+    free_space_margin: float = 0.25
 
     def validate(self) -> "LocalizationConfig":
         need = checker(self, "LocalizationConfig.")

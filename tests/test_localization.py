@@ -781,8 +781,8 @@ def dataclasses_replace(cfg, slack, rule=None):
 def test_free_space_score_of_readings_at_r_by_hand():
     """The likelihood field's free-space score (``free_space_step``), worked by hand on a 24 x 12 room with
     a 3 m thick wall at x in [8, 11): ray 0 from (4.5, 5.5) heading 0 reads R although the wall is 3 m
-    ahead: its samples at 5.9 ... 10.5 m lie inside the wall (distance 0), so it costs exactly log ε,
-    ε = p_dropout + p_outlier; from (13.5, 5.5) the ray runs clear (>= 3.5 m from everything): 0. Rays that
+    ahead: its samples at x = 6.0 ... 10.75 m lie inside the wall from 8.8 m on (distance 0), so it costs exactly log ε,
+    ε = p_dropout + p_outlier; from (13.5, 5.5) the ray runs clear (>= 3.25 m from everything): 0. Rays that
     hit score as without the term. And the histogram's table of the score (``log_likelihood``, every
     state) equals the particles' at the states' poses: two code paths, one model."""
     grid = np.zeros((12, 24), np.int8)
@@ -792,7 +792,7 @@ def test_free_space_score_of_readings_at_r_by_hand():
     params = EnvParams(max_range=6.0)
     on = Localizer(params, LocalizationConfig(n_headings=8, sensor_model="field", sigma_min=1.0, free_space_step=1.0))
     off = Localizer(params, LocalizationConfig(n_headings=8, sensor_model="field", sigma_min=1.0))
-    np.testing.assert_allclose(on.free_space_offsets(), 0.5 + 5.5 * np.arange(1, 7) / 6)
+    np.testing.assert_allclose(on.free_space_offsets(), 0.5 + 5.75 * np.arange(1, 7) / 6)  # rim to R - 0.25 m margin
     model = jax.jit(lambda mm: on.model(mm, histogram=False))(m)
     pos = jnp.array([[4.5, 5.5], [13.5, 5.5]], jnp.float32)
     theta = jnp.zeros((2,), jnp.float32)

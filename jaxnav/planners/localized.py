@@ -128,9 +128,9 @@ class PFNavEnv(EnvWrapper):
     ``heading_noise`` (rad) / ``step_noise`` (fraction): the filter's motion noise (the env's own
     motion may be noise-free; particles moved without noise never spread again after resampling);
     ``free_space_step`` (m; 0 = off): the filter's free-space score of readings at R
-    (``LocalizationConfig.free_space_step``). Measured on 32 held-out halls maps: within 1 m after 100
-    steps 25 -> 47% of the robots, success 96.9 -> 100%, SPL 0.485 -> 0.581, 1.7x the time
-    (docs/LOCALIZATION.md).
+    (``LocalizationConfig.free_space_step``, margin 0.25 m). Measured on 32 held-out maps a family:
+    within 1 m after 100 steps halls 25 -> 56% of the robots, rooms 84 -> 91%, maze 97 -> 100%; success
+    96.9 -> 100% on halls and rooms; SPL +0.04 to +0.16 (docs/LOCALIZATION.md).
     """
 
     reports_est_error = True  # info["est_error"]: evaluation.rollout keeps it over the episode
