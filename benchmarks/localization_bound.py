@@ -54,7 +54,7 @@ def make_runner(env, params, particles: int, steps: int, headings: int = 36, cel
     import jax.numpy as jnp
 
     from jaxnav.localization import LocalizationConfig, Localizer
-    from jaxnav.planners import localized, navigators
+    from jaxnav.planners import navigators
 
     penv, policy = navigators.make("pf_mode", env, params, particles=particles, prior="uniform")
     # The histogram: the navigator filter's Z (likelihood field, σ = 1 m) and filter-side motion noise,
@@ -91,7 +91,6 @@ def make_runner(env, params, particles: int, steps: int, headings: int = 36, cel
         _, out = jax.lax.scan(body, (obs, st, f), jax.random.split(k_steps, steps))
         return out
 
-    del localized
     return run
 
 
@@ -130,7 +129,7 @@ def main(argv=None):
     import jaxnav
     from jaxnav import evaluation
 
-    results, lines = [], []
+    results = []
     for fam in args.families:
         env, params = jaxnav.make(fam)
         run = make_runner(env, params, args.particles, args.steps, args.hist_headings, args.cell_factor)

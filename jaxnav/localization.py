@@ -655,13 +655,12 @@ class Localizer:
         ey = y[None, :, :, None] + reach * d[:, None, None, :, 1]
         ex, ey = jnp.broadcast_arrays(ex, ey)  # [n, H, W, R]
         ll = self.field_lookup(model.field_ll, jnp.stack([ex, ey], -1))
-        ll = jnp.where(z >= rm.max_range * (1.0 - _AT_END), 0.0, ll)
+        at_r = 0.0
         if self.cfg.free_space_step > 0.0:
-            origin = jnp.broadcast_arrays(x[None, :, :, None], y[None, :, :, None])
-            origin = jnp.stack([jnp.broadcast_to(o, ex.shape) for o in origin], -1)  # [n, H, W, R, 2]
+            ox, oy, _ = jnp.broadcast_arrays(x[None, :, :, None], y[None, :, :, None], ex)
             dirs = jnp.broadcast_to(d[:, None, None], ex.shape + (2,))
-            ll = ll + self.free_space_log_likelihood(model, origin, dirs, z)
-        return jnp.sum(ll, axis=-1)
+            at_r = self.free_space_log_likelihood(model, jnp.stack([ox, oy], -1), dirs)  # [n, H, W, R]
+        return jnp.sum(jnp.where(z >= rm.max_range * (1.0 - _AT_END), at_r, ll), axis=-1)
 
     def free_space_offsets(self) -> np.ndarray:
         """Distances (m, from the robot's centre) of the free-space samples along a ray at R."""
@@ -670,16 +669,15 @@ class Localizer:
         k = max(1, int(math.ceil(far / c.free_space_step)))
         return float(p.robot_radius) + far * np.arange(1, k + 1) / k
 
-    def free_space_log_likelihood(self, model: PoseModel, origin: jax.Array, dirs: jax.Array, z: jax.Array) -> jax.Array:
+    def free_space_log_likelihood(self, model: PoseModel, origin: jax.Array, dirs: jax.Array) -> jax.Array:
         """The free-space score per ray [..., R] (module docstring) of rays from ``origin`` [..., R, 2]
-        along ``dirs`` [..., R, 2] with readings ``z`` [R]: 0 where the reading is not at R."""
+        along ``dirs`` [..., R, 2], as if each read R (the callers use it only for the rays that did)."""
         rm, c = self.readings, self.cfg
         s = jnp.asarray(self.free_space_offsets(), jnp.float32)
         pts = origin[..., None, :] + s[:, None] * dirs[..., None, :]  # [..., R, k, 2]
         dmin = jnp.min(self.field_nearest(model.field, pts), axis=-1)
         eps = max(rm.p_dropout + rm.p_outlier, 1e-3)
-        free = jnp.log(eps + (1.0 - eps) * jnp.clip(dmin / c.free_space_margin, 0.0, 1.0))
-        return jnp.where(z >= rm.max_range * (1.0 - _AT_END), free, 0.0)
+        return jnp.log(eps + (1.0 - eps) * jnp.clip(dmin / c.free_space_margin, 0.0, 1.0))
 
     def _posterior(self, model: PoseModel, pred: jax.Array, z: jax.Array):
         """(f ∝ Z ⊙ pred normalized, log Σ Z ⊙ pred), stably in log space."""
@@ -852,10 +850,10 @@ class Localizer:
         d = jax.vmap(lambda t: sensors.ray_directions(t, p.num_rays, p.ray_fov_deg))(theta)  # [P, R, 2]
         ends = pos[:, None, :] + (z + p.robot_radius)[None, :, None] * d
         ll = self.field_lookup(model.field_ll, ends)  # [P, R]: the precomputed log-likelihood field, interpolated
-        ll = jnp.where(z[None, :] >= rm.max_range * (1.0 - _AT_END), 0.0, ll)
+        at_r = 0.0
         if self.cfg.free_space_step > 0.0:
-            ll = ll + self.free_space_log_likelihood(model, jnp.broadcast_to(pos[:, None, :], d.shape), d, z)
-        return jnp.sum(ll, axis=-1)
+            at_r = self.free_space_log_likelihood(model, jnp.broadcast_to(pos[:, None, :], d.shape), d)  # [P, R]
+        return jnp.sum(jnp.where(z[None, :] >= rm.max_range * (1.0 - _AT_END), at_r, ll), axis=-1)
 
     def reweight(self, model: PoseModel, p: Particles, z: jax.Array) -> Particles:
         """Weights ∝ weight × Z(o | pose), normalized (a particle's share of eq. 4.20's numerator);

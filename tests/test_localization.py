@@ -802,7 +802,8 @@ def test_free_space_score_of_readings_at_r_by_hand():
     for i, want in ((0, math.log(eps)), (1, 0.0)):
         e = np.asarray(off.expected_readings(m, pos[i], theta[i]))
         z = jnp.asarray(e).at[0].set(params.max_range)
-        term = np.asarray(on.free_space_log_likelihood(model, jnp.broadcast_to(pos[i], (9, 2)), dirs, z))
+        term = np.where(np.asarray(z) >= params.max_range,
+                        np.asarray(on.free_space_log_likelihood(model, jnp.broadcast_to(pos[i], (9, 2)), dirs)), 0.0)
         np.testing.assert_allclose(term[0], want, atol=1e-5)
         hit = e < params.max_range
         hit[0] = False
