@@ -92,6 +92,11 @@ class Args:
     free_space_step: Optional[float] = None
     """with --planner pf_*: the filter also scores readings at R by the free space along the ray, sampled every
     this many m (LocalizationConfig.free_space_step; default 1.0; 0 = off, the plain likelihood field)"""
+    proposal: Optional[str] = None
+    """with --planner pf_*: where the filter's injected poses come from: 'histogram' (drawn from the exact
+    histogram filter on 1 m cells x 18 headings run beside the particles), 'readings' (uniform poses scored by
+    this step's readings alone) or 'auto' (default: the histogram on maps of up to 160 x 160 cells, else the
+    readings)"""
 
 
 MAX_ANIMATE = 8  # episodes side by side in one animation
@@ -137,18 +142,17 @@ def learner_on(algo_name: str, config: dict, env_name: str, trained):
 def localize_settings(args) -> dict:
     """``--localize``'s filter settings with their defaults filled in (a learner's ``LocalizedEnv``:
     256 particles, no kidnap term; a ``--planner pf_*``: 16,384 particles, p_kidnap 0.05, the free-space score
-    of readings at R every 1 m)."""
+    of readings at R every 1 m, injected poses from the histogram proposal)."""
     nav = args.planner is not None
-    return {"prior": args.localize, "particles": args.particles or (16384 if nav else 256), "kidnap_at": args.kidnap_at,
-            "p_kidnap": args.p_kidnap if args.p_kidnap is not None else (0.05 if nav else 0.0),
-            **({"free_space_step": _free_space_default() if args.free_space_step is None else args.free_space_step}
-               if nav else {})}
+    if not nav:
+        return {"prior": args.localize, "particles": args.particles or 256, "kidnap_at": args.kidnap_at,
+                "p_kidnap": args.p_kidnap if args.p_kidnap is not None else 0.0}
+    from jaxnav.planners import localized
 
-
-def _free_space_default() -> float:
-    from jaxnav.planners.localized import FREE_SPACE_STEP
-
-    return FREE_SPACE_STEP
+    return {"prior": args.localize, "particles": args.particles or 16384, "kidnap_at": args.kidnap_at,
+            "p_kidnap": args.p_kidnap if args.p_kidnap is not None else 0.05,
+            "free_space_step": localized.FREE_SPACE_STEP if args.free_space_step is None else args.free_space_step,
+            "proposal": args.proposal or localized.PROPOSAL}
 
 
 def localized(lrn, args):
@@ -242,6 +246,14 @@ def _main(argv=None) -> int:
                         f"casts exact rays, which score readings at R already)")
         if not (math.isfinite(args.free_space_step) and args.free_space_step >= 0):
             return fail(f"--free-space-step={args.free_space_step}: allowed values are numbers >= 0 (m; 0 = off)")
+    if args.proposal is not None:
+        from jaxnav.planners.localized import PROPOSALS
+        from jaxnav.planners.navigators import POSE_BELIEF
+
+        if args.planner not in POSE_BELIEF:
+            return fail(f"--proposal: allowed only with --planner {' / '.join(POSE_BELIEF)} (the navigators' filter)")
+        if args.proposal not in PROPOSALS:
+            return fail(f"--proposal={args.proposal!r}: allowed values are {', '.join(map(repr, PROPOSALS))}")
     if args.planner is not None:
         if args.run is not None or args.checkpoint is not None:
             return fail(f"--planner={args.planner!r} evaluates a navigator without a checkpoint: give it or a run folder, not both")
@@ -536,6 +548,11 @@ def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
                  f"particles per robot, kidnap term p = {lz['p_kidnap']}"
                  + (f", free-space score of readings at R every {lz['free_space_step']} m" if lz.get("free_space_step")
                     else "")
+                 + {"histogram": ", injected poses drawn from the histogram filter beside the particles (1 m cells × "
+                                 "18 headings)",
+                    "auto": ", injected poses drawn from the histogram filter beside the particles (1 m cells × 18 "
+                            "headings) on maps of up to 160 × 160 cells, by the readings on larger ones",
+                    "readings": ", injected poses drawn by the readings"}.get(lz.get("proposal"), "")
                  + (" (the run's own filter: it was trained on the estimate)" if lz.get("from") else "")
                  + (f", every robot carried to a random free pose at step {lz['kidnap_at']}" if lz.get("kidnap_at") is not None
                     else "") + ".", ""]

@@ -40,12 +40,15 @@ def parse_args(argv=None):
     p.add_argument("--hist-headings", type=int, default=36, help="the histogram's heading bins")
     p.add_argument("--cell-factor", type=int, default=1,
                    help="the histogram's state cells per map cell and axis (2: 0.5 m states on 1 m maps; 4x the work)")
+    p.add_argument("--proposal", default=None, help="the navigator's kidnap-term proposal (planners.localized."
+                   "PROPOSALS; default its PROPOSAL, 'histogram')")
     p.add_argument("--seed", type=int, default=0, help="held-out seed (evaluation.heldout_keys)")
     common.add_output_args(p, "localization_bound", "smoke test: scene:scenes/tiny.txt, 2 maps, 12 steps")
     return p.parse_args(argv)
 
 
-def make_runner(env, params, particles: int, steps: int, headings: int = 36, cell_factor: int = 1):
+def make_runner(env, params, particles: int, steps: int, headings: int = 36, cell_factor: int = 1,
+                proposal: str | None = None):
     """``run(keys) -> dict of [steps, N] arrays``: the pf_mode navigator's rollout with the exact
     histogram filter beside it (module docstring); ``pf_err`` / ``hist_err`` (m), ``hist_mass1``
     (posterior mass within 1 m of the true position) and ``live`` (the first episode still running
@@ -56,7 +59,8 @@ def make_runner(env, params, particles: int, steps: int, headings: int = 36, cel
     from jaxnav.localization import LocalizationConfig, Localizer
     from jaxnav.planners import navigators
 
-    penv, policy = navigators.make("pf_mode", env, params, particles=particles, prior="uniform")
+    opts = {} if proposal is None else {"proposal": proposal}
+    penv, policy = navigators.make("pf_mode", env, params, particles=particles, prior="uniform", **opts)
     # The histogram: the navigator filter's Z (likelihood field, σ = 1 m) and filter-side motion noise,
     # no kidnap term (nothing is lost on the full grid, so it needs none).
     fp = params.replace(heading_noise=0.02, step_noise=0.05)
@@ -132,7 +136,7 @@ def main(argv=None):
     results = []
     for fam in args.families:
         env, params = jaxnav.make(fam)
-        run = make_runner(env, params, args.particles, args.steps, args.hist_headings, args.cell_factor)
+        run = make_runner(env, params, args.particles, args.steps, args.hist_headings, args.cell_factor, args.proposal)
         keys = evaluation.heldout_keys(args.seed, args.maps)
         t0 = time.perf_counter()
         outs = []
@@ -146,6 +150,7 @@ def main(argv=None):
         out = {n: np.concatenate([o[n] for o in outs], axis=1) for n in outs[0]}
         s = summary(at_steps(out, [t for t in STEPS_AT if t <= args.steps]))
         results.append({"family": fam, "maps": args.maps, "steps": args.steps, "particles": args.particles,
+                        "proposal": args.proposal or "default",
                         "hist_headings": args.hist_headings, "hist_cell_m": float(params.resolution) / args.cell_factor,
                         "wall_s": time.perf_counter() - t0, "at": s})
         print({t: (v["pf"]["below_1m"], v["hist"]["below_1m"]) for t, v in s.items()}, flush=True)

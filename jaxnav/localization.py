@@ -639,8 +639,10 @@ class Localizer:
             out = (1.0 - self.cfg.p_kidnap) * out + self.cfg.p_kidnap * jnp.sum(f) * self.uniform_prior(model)
         return out
 
-    def log_likelihood(self, model: PoseModel, z: jax.Array) -> jax.Array:
-        """log Z(o | s) [n_headings, H, W] of the readings ``z`` [n_rays] (m) for every state."""
+    def log_likelihood(self, model: PoseModel, z: jax.Array, free_space: jax.Array | None = None) -> jax.Array:
+        """log Z(o | s) [n_headings, H, W] of the readings ``z`` [n_rays] (m) for every state.
+        ``free_space``: ``free_space_table(model)``, computed once per map (the free-space score does
+        not depend on the readings, only on which rays read R): the same Z at a fraction of the work."""
         rm = self.readings
         if self.cfg.sensor_model == "rays":
             ll = jnp.sum(rm.log_likelihood(z, model.expected), axis=-1)  # [n, H, W, z³]
@@ -657,10 +659,22 @@ class Localizer:
         ll = self.field_lookup(model.field_ll, jnp.stack([ex, ey], -1))
         at_r = 0.0
         if self.cfg.free_space_step > 0.0:
-            ox, oy, _ = jnp.broadcast_arrays(x[None, :, :, None], y[None, :, :, None], ex)
-            dirs = jnp.broadcast_to(d[:, None, None], ex.shape + (2,))
-            at_r = self.free_space_log_likelihood(model, jnp.stack([ox, oy], -1), dirs)  # [n, H, W, R]
+            at_r = self.free_space_table(model) if free_space is None else free_space  # [n, H, W, R]
         return jnp.sum(jnp.where(z >= rm.max_range * (1.0 - _AT_END), at_r, ll), axis=-1)
+
+    def free_space_table(self, model: PoseModel) -> jax.Array:
+        """The free-space score [n_headings, H, W, n_rays] of each state's rays as if each read R
+        (``free_space_log_likelihood`` from the cell centre along the bin-centre heading's rays)."""
+        x, y = self.centres(model.free.shape)
+        p = self.params
+        d = jax.vmap(lambda t: sensors.ray_directions(t, p.num_rays, p.ray_fov_deg))(self.headings)  # [n, R, 2]
+
+        def per_heading(dk):  # [R, 2] -> [H, W, R]: one heading at a time (memory O(H W R k))
+            origin = jnp.stack(jnp.broadcast_arrays(x, y), -1)[:, :, None, :]  # [H, W, 1, 2]
+            o = jnp.broadcast_to(origin, origin.shape[:2] + dk.shape)
+            return self.free_space_log_likelihood(model, o, jnp.broadcast_to(dk, o.shape))
+
+        return jax.lax.map(per_heading, d)
 
     def free_space_offsets(self) -> np.ndarray:
         """Distances (m, from the robot's centre) of the free-space samples along a ray at R."""
@@ -679,9 +693,9 @@ class Localizer:
         eps = max(rm.p_dropout + rm.p_outlier, 1e-3)
         return jnp.log(eps + (1.0 - eps) * jnp.clip(dmin / c.free_space_margin, 0.0, 1.0))
 
-    def _posterior(self, model: PoseModel, pred: jax.Array, z: jax.Array):
+    def _posterior(self, model: PoseModel, pred: jax.Array, z: jax.Array, free_space: jax.Array | None = None):
         """(f ∝ Z ⊙ pred normalized, log Σ Z ⊙ pred), stably in log space."""
-        ll = jnp.where(model.free[None], self.log_likelihood(model, z), -jnp.inf)
+        ll = jnp.where(model.free[None], self.log_likelihood(model, z, free_space), -jnp.inf)
         top = jnp.max(jnp.where(pred > 0, ll, -jnp.inf))
         top = jnp.where(jnp.isfinite(top), top, 0.0)
         post = pred * jnp.exp(ll - top)
@@ -689,9 +703,10 @@ class Localizer:
         f = jnp.where(total > 0, post / jnp.where(total > 0, total, 1.0), pred)
         return f, jnp.log(total) + top
 
-    def correct(self, model: PoseModel, f: jax.Array, z: jax.Array) -> jax.Array:
-        """Bayes' rule with the readings only (no motion): f(s) ∝ Z(o | s) f(s) (the first observation)."""
-        return self._posterior(model, f, z)[0]
+    def correct(self, model: PoseModel, f: jax.Array, z: jax.Array, free_space: jax.Array | None = None) -> jax.Array:
+        """Bayes' rule with the readings only (no motion): f(s) ∝ Z(o | s) f(s) (the first observation);
+        ``free_space``: see ``log_likelihood``."""
+        return self._posterior(model, f, z, free_space)[0]
 
     def update(self, model: PoseModel, f: jax.Array, action: jax.Array, z: jax.Array) -> jax.Array:
         """Eq. 4.20 / 4.21: f_{t+1} = τ(f_t, a_t, o_{t+1}) on the full state grid."""
@@ -908,33 +923,37 @@ class Localizer:
         return Particles(pos=pos[idx], theta=theta[idx], weight=jnp.full((n,), 1.0 / n, jnp.float32))
 
     def pf_step(self, key: jax.Array, model: PoseModel, p: Particles, action: jax.Array, z: jax.Array,
-                distrust=None) -> Particles:
+                distrust=None, pool=None) -> Particles:
         """One step of Monte Carlo localization: move (T sampled), reweight (Z), resample; with
         ``inject_pool`` and ``p_kidnap`` > 0, the kidnap term driven by the readings
-        (``pf_step_injected``; ``distrust``: see there)."""
+        (``pf_step_injected``; ``distrust``, ``pool``: see there)."""
         if self.cfg.inject_pool > 0 and self.cfg.p_kidnap > 0.0:
-            return self.pf_step_injected(key, model, p, action, z, distrust)
+            return self.pf_step_injected(key, model, p, action, z, distrust, pool)
         k_move, k_res = jax.random.split(key)
         return self.resample(k_res, self.reweight(model, self.move_particles(k_move, model, p, action), z))
 
     def pf_step_injected(self, key: jax.Array, model: PoseModel, p: Particles, action: jax.Array,
-                         z: jax.Array, distrust=None) -> Particles:
+                         z: jax.Array, distrust=None, pool=None) -> Particles:
         """A step of Monte Carlo localization whose kidnap term is carried by poses drawn by the
         readings (``LocalizationConfig.inject_pool``): weights (1 - p) w_i Z(x_i)^β for the moved
         particles and p mean_pool(Z^β) / K for each of K pool poses drawn ∝ Z^β (β = 1, or the
         ``min_ess`` tempering of the moved particles), then systematic resampling of the P + K to P.
         p: the config's ``p_kidnap``, or ``p_kidnap_localized`` once the belief is localized, unless
         ``distrust`` (a bool scalar, traced or not) is true: then ``p_kidnap`` (an acting rule that has
-        found the estimate wrong, ``planners.localized``)."""
+        found the estimate wrong, ``planners.localized``). ``pool``: (pos [M, 2], theta [M]), the
+        candidate poses, instead of ``inject_pool`` poses uniform over S (``planners.localized``'s
+        histogram proposal draws them from a predicted histogram belief: the pool then follows the
+        whole history of readings, not this step's alone)."""
         cfg = self.cfg
-        n, m = p.weight.shape[0], int(cfg.inject_pool)
+        n = p.weight.shape[0]
+        m = int(cfg.inject_pool) if pool is None else int(pool[1].shape[0])
         k_inj = int(cfg.inject_count) or max(1, m // 8)
         k_move, k_pool, k_sel, k_res = jax.random.split(key, 4)
         moved = self.move_particles(k_move, model, p, action, kidnap_redraw=False)
         ll = self.particle_log_likelihood(model, moved.pos, moved.theta, z)
         ll = jnp.where(jnp.isfinite(ll), ll, -1e30)
         beta = tempered_weights(moved.weight, ll, cfg.min_ess * n)[1] if cfg.min_ess > 0.0 else 1.0
-        pool_pos, pool_th = self.uniform_poses(k_pool, model.free, m)
+        pool_pos, pool_th = self.uniform_poses(k_pool, model.free, m) if pool is None else pool
         llp = self.particle_log_likelihood(model, pool_pos, pool_th, z)
         p_kid = cfg.p_kidnap
         if cfg.p_kidnap_localized is not None:

@@ -820,3 +820,29 @@ def test_free_space_score_of_readings_at_r_by_hand():
     free = grid == 0
     np.testing.assert_allclose(table[:, free], ref[:, free], rtol=1e-5, atol=1e-4)
     assert np.any(table[:, free] < np.asarray(jax.jit(lambda zz: off.log_likelihood(model, zz))(z))[:, free] - 1.0)
+
+
+def test_injected_poses_come_from_a_given_pool():
+    """``pf_step(..., pool=(pos, theta))``: the kidnap term's candidates are the given poses, not
+    uniform ones. The cloud sits at a wrong pose, the pool holds only the true pose: after one step
+    every particle is either the moved cloud or exactly that pose, and the true pose (its readings
+    far more likely) holds most of the weight."""
+    from jaxnav.localization import Particles
+
+    params = EnvParams(max_range=6.0)
+    loc = Localizer(params, LocalizationConfig(n_headings=36, sensor_model="field", sigma_min=0.5, p_kidnap=0.3,
+                                               inject_pool=256, inject_count=64))
+    m = map_from_grid(ASYM, (0.5, 0.5), (9.5, 7.5), max_boxes=8)
+    model = jax.jit(lambda mm: loc.model(mm, histogram=False))(m)
+    n = 200
+    cloud = Particles(pos=jnp.tile(jnp.array([[1.5, 6.5]], jnp.float32), (n, 1)), theta=jnp.full((n,), 1.5),
+                      weight=jnp.full((n,), 1.0 / n, jnp.float32))
+    pos, theta = _motion(jax.random.PRNGKey(0), jnp.array([6.5, 1.5]), jnp.float32(0.0), jnp.int32(0), params)
+    z = _sense(jax.random.PRNGKey(0), pos, theta, m, params)
+    pool = (jnp.tile(pos[None].astype(jnp.float32), (32, 1)), jnp.full((32,), theta, jnp.float32))
+    got = jax.jit(loc.pf_step)(jax.random.PRNGKey(3), model, cloud, jnp.int32(0), z, jnp.bool_(True), pool)
+    moved = cloud.pos[0] + jnp.array([jnp.cos(cloud.theta[0]), jnp.sin(cloud.theta[0])]) * params.step_length
+    at_pool = np.linalg.norm(np.asarray(got.pos) - np.asarray(pos), axis=-1) < 1e-5
+    at_cloud = np.linalg.norm(np.asarray(got.pos) - np.asarray(moved), axis=-1) < 0.5  # the filter's motion noise is 0
+    assert np.all(at_pool | at_cloud)
+    assert np.sum(np.asarray(got.weight)[at_pool]) > 0.5

@@ -107,7 +107,7 @@ def test_a_finished_episode_stays_frozen_and_round_trips_plan_both_legs(nav):
     st = st.replace(finished=jnp.array([True, False]))
     a = jnp.zeros((2,), jnp.int32)
     _, st2, _, _, _, _ = step(keys, st, a, params)
-    for leaf0, leaf1 in zip(jax.tree.leaves((st.env, st.parts)), jax.tree.leaves((st2.env, st2.parts))):
+    for leaf0, leaf1 in zip(jax.tree.leaves((st.env, st.parts, st.hist)), jax.tree.leaves((st2.env, st2.parts, st2.hist))):
         np.testing.assert_array_equal(np.asarray(leaf0[0]), np.asarray(leaf1[0]))
     assert float(jnp.linalg.norm(st2.env.pos[1] - st.env.pos[1])) > 0  # the other robot moved
     _, s = jax.jit(penv.reset, static_argnums=1)(keys[0], params.replace(round_trip=True))
@@ -115,6 +115,37 @@ def test_a_finished_episode_stays_frozen_and_round_trips_plan_both_legs(nav):
     for leg, target in ((0, s.map.goal), (1, s.map.start)):
         r, c = (np.asarray(target)[::-1] / params.resolution).astype(int)
         assert float(s.v[leg, r, c]) <= params.resolution and float(np.nanmin(np.where(np.isfinite(s.v[leg]), s.v[leg], np.nan))) == 0.0
+
+
+def test_histogram_proposal_is_the_exact_filter_on_the_same_steps(nav):
+    """The navigator's histogram proposal (``PFNavEnv(proposal="histogram")``, the default) equals
+    eq. 4.20 of a separate ``Localizer`` with the same settings fed the same actions and readings
+    (its free-space score computed on the fly, not from the navigator's per-map table), to 1e-5 after
+    every step, and sums to 1. ``hist_agrees`` by hand: all the mass on one cell agrees with an
+    estimate 1.4 m from its centre and not with one 3 m away."""
+    from jaxnav.localization import LocalizationConfig, Localizer
+
+    env, params, penv, policy, step, reset = nav
+    assert penv.proposal == "histogram" and penv.hloc.n_headings == localized.HIST_HEADINGS  # "auto" on a 12 x 10 map
+    ref = Localizer(penv.hloc.params, LocalizationConfig(n_headings=localized.HIST_HEADINGS, sensor_model="field",
+                                                         sigma_min=1.0, p_kidnap=localized.HIST_P_KIDNAP,
+                                                         free_space_step=localized.FREE_SPACE_STEP))
+    keys = evaluation.heldout_keys(0, 1)
+    obs, st = reset(keys, params)
+    model = jax.tree.map(lambda a: a[0], st.model)
+    upd = jax.jit(ref.update)
+    f = jax.jit(ref.correct)(model, ref.uniform_prior(model), obs[0, :9] * params.max_range)
+    np.testing.assert_allclose(np.asarray(st.hist[0]), np.asarray(f), atol=1e-5)
+    for i in range(4):  # the navigator's own actions (an episode's end would freeze its histogram)
+        a = policy(obs, st)
+        obs, st, *_ = step(jax.random.split(jax.random.fold_in(keys[0], i), 1), st, a, params)
+        assert not bool(st.finished[0])
+        f = upd(model, f, a[0], obs[0, :9] * params.max_range)
+        np.testing.assert_allclose(np.asarray(st.hist[0]), np.asarray(f), atol=1e-5)
+        np.testing.assert_allclose(float(jnp.sum(st.hist[0])), 1.0, atol=1e-5)
+    one = jnp.zeros_like(st.hist[0]).at[0, 2, 2].set(1.0)  # the cell centred on (2.5, 2.5) m (1 m cells)
+    assert bool(penv.hist_agrees(one, jnp.array([3.5, 3.5])))
+    assert not bool(penv.hist_agrees(one, jnp.array([5.5, 2.5])))
 
 
 def test_reaches_goals_from_an_unknown_start_like_the_oracle():
@@ -146,9 +177,10 @@ def test_eval_py_pf_planner(tmp_path, capsys, monkeypatch):
     report = json.loads((out / "eval.json").read_text())
     assert report["planner"] == "pf_greedy"
     assert report["localize"] == {"prior": "known", "particles": 32, "kidnap_at": None, "p_kidnap": 0.05,
-                                  "free_space_step": 1.0}
+                                  "free_space_step": 1.0, "proposal": "auto"}
     md = (out / "report.md").read_text()
     assert "Monte Carlo localization, prior `known`, 32 particles" in md and "free-space score of readings at R every 1.0 m" in md
+    assert "injected poses drawn from the histogram filter" in md
     capsys.readouterr()
     for argv, msg in [(["--planner", "pf_mode", "--env", ENV], "acts on a pose belief: give --localize uniform"),
                       (["--planner", "value_iteration", "--env", ENV, "--localize", "uniform"],
@@ -156,7 +188,11 @@ def test_eval_py_pf_planner(tmp_path, capsys, monkeypatch):
                       (["--planner", "value_iteration", "--env", ENV, "--free-space-step", "1"],
                        "--free-space-step: allowed only with --planner pf_mode"),
                       (["--planner", "pf_mode", "--env", ENV, "--localize", "uniform", "--free-space-step", "-1"],
-                       "--free-space-step=-1.0: allowed values are numbers >= 0")]:
+                       "--free-space-step=-1.0: allowed values are numbers >= 0"),
+                      (["--planner", "pf_mode", "--env", ENV, "--localize", "uniform", "--proposal", "grid"],
+                       "--proposal='grid': allowed values are 'auto', 'readings', 'histogram'"),
+                      (["--planner", "thermal", "--env", ENV, "--proposal", "readings"],
+                       "--proposal: allowed only with --planner pf_mode")]:
         assert ev.main(argv) == 2
         assert msg in capsys.readouterr().err
     env, params = jaxnav.make(ENV)
@@ -164,6 +200,11 @@ def test_eval_py_pf_planner(tmp_path, capsys, monkeypatch):
         navigators.make("thermal", env, params, particles=8)
     with pytest.raises(ValueError, match="prior='x': allowed values are 'uniform', 'known'"):
         navigators.make("pf_mode", env, params, prior="x")
+    with pytest.raises(ValueError, match="the histogram proposal feeds the kidnap term"):
+        navigators.make("pf_mode", env, params, p_kidnap=0.0, proposal="histogram")
+    assert navigators.make("pf_mode", env, params, p_kidnap=0.0)[0].proposal == "readings"  # "auto" without one
+    big, big_params = jaxnav.make("thesis-250")
+    assert navigators.make("pf_mode", big, big_params, particles=8)[0].proposal == "readings"  # 250 x 250 cells
 
 
 def test_carried_points_match_the_motion_model():

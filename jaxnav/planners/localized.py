@@ -7,7 +7,9 @@ The map is known, the pose is not. Each robot carries a particle belief of its p
 (``localization.Localizer``: the likelihood-field sensor model with the free-space score of readings
 at R, the env's motion model with a little
 filter-side noise, the kidnap term carried by poses drawn by the readings, tempering to a minimum
-ESS: the filter of ``benchmarks.localization --full-size``); at the episode start it is the uniform
+ESS: the filter of ``benchmarks.localization --full-size``; with ``proposal="histogram"``, the default,
+the kidnap term's poses are drawn from the exact histogram filter run beside the particles, see
+``PFNavEnv``); at the episode start it is the uniform
 prior over free space corrected by the first readings (``Localizer.global_particles``, a pool of
 ``pool`` × particles poses), or all particles at the true start (``prior="known"``: tracking). The
 value-iteration cost-to-go of the known map (``vi_planner.VIPlanner``, one per leg) and the filter's
@@ -65,6 +67,13 @@ STALL_EXPLORE = 40  # steps of exploring along the walls that a stall orders
 MIN_HEADING_CONC = 0.9  # act on the estimate only when its headings agree this well
 PRIORS = ("uniform", "known")
 FREE_SPACE_STEP = 1.0  # m: the filter's free-space score of readings at R (LocalizationConfig.free_space_step)
+PROPOSALS = ("auto", "readings", "histogram")  # where the filter's injected poses come from (PFNavEnv's proposal)
+PROPOSAL = "auto"  # the navigators' default: the histogram on maps of up to HIST_MAX_CELLS cells, else the readings
+HIST_MAX_CELLS = 160 * 160  # the 120 m families (rooms, halls) and smaller; a 250 m map's histogram costs 4x more
+HIST_HEADINGS = 18  # the histogram proposal's heading bins (20°)
+HIST_AGREE_RADIUS = 2.0  # m: the histogram agrees with the particles' estimate when it puts
+HIST_AGREE_MASS = 0.25  # at least this mass within that radius of it
+HIST_P_KIDNAP = 1e-3  # the histogram's own kidnap term (it must follow a kidnapping too)
 
 
 @struct.dataclass
@@ -84,6 +93,8 @@ class PFNavState(EnvStateView):
     best: jax.Array  # float32 []: the least cost-to-go (m) of the estimate since the progress monitor's reset
     stall: jax.Array  # int32 []: steps since the estimate's cost-to-go last fell below ``best`` - 0.5 m
     calm: jax.Array  # int32 []: steps left of exploring that a stall ordered (the estimate is not trusted)
+    hist: jax.Array  # float32 [n_headings, H, W]: the histogram proposal's belief ([0, 0, 0] without it)
+    hist_fs: jax.Array  # float32 [n_headings, H, W, 9]: its free-space table (Localizer.free_space_table)
 
 
 def ray_points(z: jax.Array, params: EnvParams) -> tuple[jax.Array, jax.Array]:
@@ -131,13 +142,31 @@ class PFNavEnv(EnvWrapper):
     (``LocalizationConfig.free_space_step``, margin 0.25 m). Measured on 32 held-out maps a family:
     within 1 m after 100 steps halls 25 -> 56% of the robots, rooms 84 -> 91%, maze 97 -> 100%; success
     96.9 -> 100% on halls and rooms; SPL +0.04 to +0.16 (docs/LOCALIZATION.md).
+
+    ``proposal``: where the kidnap term's poses come from. ``"readings"``: ``inject_pool`` poses
+    uniform over S, drawn by this step's readings. ``"auto"`` (the default): ``"histogram"`` on maps of
+    up to ``HIST_MAX_CELLS`` cells with ``p_kidnap`` > 0, else ``"readings"`` (on the 250 m maps the
+    histogram's work is 4x that of a 120 m map, ~10x the particles' on a CPU, and open maps have little
+    for it to find). ``"histogram"``: the exact histogram
+    filter (eq. 4.20 on 1 m cells × ``hist_headings`` headings, the same likelihood field and
+    free-space score, a kidnap term of ``HIST_P_KIDNAP``) runs beside the particles, and the pool is
+    drawn from its prediction, so the injected poses follow the whole history of readings. While the
+    histogram puts less than ``HIST_AGREE_MASS`` within ``HIST_AGREE_RADIUS`` m of the particles'
+    estimate (``hist_agrees``), the kidnap term is the unlocalized one. Why: on 8 held-out halls maps
+    the histogram fed the navigator's readings was within 1.4 m after 100 steps on every robot, the
+    particles on 62% (``benchmarks/localization_bound.py``): once the cloud has lost the true pose, a
+    uniform pool of 4,096 poses lands near it (0.5 m, 10°) about once in a hundred steps. With the
+    proposal: within 1 m after 50 / 100 steps on 100 / 100% of those robots (62% before), at ~2.6x
+    the filter's work on a CPU (the histogram's 18 × H × W states a step; its free-space score
+    precomputed per map, ``Localizer.free_space_table``: 9 MB a robot on a 120 m map).
     """
 
     reports_est_error = True  # info["est_error"]: evaluation.rollout keeps it over the episode
 
     def __init__(self, env, params: EnvParams, particles: int = 16384, prior: str = "uniform", pool: int = 16,
                  kidnap_at: int | None = None, p_kidnap: float = 0.05, heading_noise: float = 0.02,
-                 step_noise: float = 0.05, memory: int = MEMORY_STEPS, free_space_step: float = FREE_SPACE_STEP):
+                 step_noise: float = 0.05, memory: int = MEMORY_STEPS, free_space_step: float = FREE_SPACE_STEP,
+                 proposal: str = PROPOSAL, hist_headings: int = HIST_HEADINGS):
         fail_unless(isinstance(particles, int) and particles >= 2, f"particles={particles!r}: allowed values are integers >= 2")
         fail_unless(prior in PRIORS, f"prior={prior!r}: allowed values are {', '.join(map(repr, PRIORS))}")
         fail_unless(isinstance(pool, int) and pool >= 1, f"pool={pool!r}: allowed values are integers >= 1")
@@ -146,10 +175,23 @@ class PFNavEnv(EnvWrapper):
         fail_unless(0.0 <= p_kidnap < 1.0, f"p_kidnap={p_kidnap!r}: allowed values are [0, 1)")
         fail_unless(params.num_rays == 9, f"num_rays={params.num_rays}: the acting rules' shield reads the thesis's 9 rays")
         fail_unless(isinstance(memory, int) and memory >= 1, f"memory={memory!r}: allowed values are integers >= 1")
+        fail_unless(proposal in PROPOSALS, f"proposal={proposal!r}: allowed values are {', '.join(map(repr, PROPOSALS))}")
+        if proposal == "auto":
+            grid = jax.eval_shape(lambda k: env.reset(k, params)[1].map.grid, jax.random.PRNGKey(0))
+            proposal = "histogram" if grid.shape[-2] * grid.shape[-1] <= HIST_MAX_CELLS and p_kidnap > 0 else "readings"
+        fail_unless(proposal == "readings" or p_kidnap > 0,
+                    f"proposal={proposal!r} with p_kidnap={p_kidnap!r}: the histogram proposal feeds the kidnap term; "
+                    "allowed are p_kidnap > 0 or proposal='readings'")
         self.env, self.n_particles, self.prior, self.pool, self.kidnap_at = env, particles, prior, pool, kidnap_at
-        self.memory = memory
+        self.memory, self.proposal = memory, proposal
         fp = params.replace(heading_noise=float(heading_noise), step_noise=float(step_noise))
         self.loc = Localizer(fp, filter_config(particles, p_kidnap, free_space_step).validate())
+        self.hloc = None
+        if proposal == "histogram":  # the exact filter (eq. 4.20) on 1 m cells beside the particles, the same Z
+            fail_unless(isinstance(hist_headings, int) and hist_headings >= 4,
+                        f"hist_headings={hist_headings!r}: allowed values are integers >= 4")
+            self.hloc = Localizer(fp, LocalizationConfig(n_headings=hist_headings, sensor_model="field", sigma_min=1.0,
+                                                         p_kidnap=HIST_P_KIDNAP, free_space_step=float(free_space_step)))
 
     def _z(self, obs: jax.Array, params: EnvParams) -> jax.Array:
         return obs[:params.num_rays] * params.max_range
@@ -174,9 +216,15 @@ class PFNavEnv(EnvWrapper):
         mem = jnp.zeros((self.memory * 9, 2), jnp.float32).at[:9].set(pts)
         mem_ok = jnp.zeros((self.memory * 9,), bool).at[:9].set(ok)
         est, _ = particle_estimate(parts, v.shape[1:], float(params.resolution))
+        hist, hist_fs = jnp.zeros((0, 0, 0), jnp.float32), jnp.zeros((0, 0, 0, 0), jnp.float32)
+        if self.hloc is not None:
+            if self.hloc.cfg.free_space_step > 0:
+                hist_fs = self.hloc.free_space_table(model)
+            hist = self.hloc.correct(model, self.hloc.uniform_prior(model), self._z(obs, params), self._fs(hist_fs))
         return obs, PFNavState(env=es, parts=parts, v=v, model=model, finished=jnp.bool_(False), kid_pos=kp[j],
                                kid_theta=kt[j], mem=mem, mem_ok=mem_ok, est=est, best=self._cost(v, es.leg, est, params),
-                               stall=jnp.int32(0), calm=jnp.int32(0))
+                               stall=jnp.int32(0), calm=jnp.int32(0), hist=hist,
+                               hist_fs=hist_fs)
 
     def _cost(self, v: jax.Array, leg: jax.Array, pos: jax.Array, params: EnvParams) -> jax.Array:
         """The leg's VI cost-to-go (m) at position ``pos`` (its cell; clamped to the map)."""
@@ -217,18 +265,40 @@ class PFNavEnv(EnvWrapper):
         z = self._z(obs, params)
         # While the progress monitor distrusts the estimate, the kidnap term is the unlocalized one (the
         # belief may sit in another hall that the readings cannot refute: only injected poses get it out).
-        parts = self.loc.pf_step(k_pf, state.model, state.parts, action, z, state.calm > 0)
+        distrust, pool, hist = state.calm > 0, None, state.hist
+        if self.hloc is not None:
+            k_pf, k_h = jax.random.split(k_pf)
+            pred = self.hloc.predict(state.model, state.hist, action)
+            hist = self.hloc.correct(state.model, pred, z, self._fs(state.hist_fs))
+            pool = self.hloc.sample_particles(k_h, pred, self.loc.cfg.inject_pool)  # scored by this Z in pf_step
+            pool = (pool.pos, pool.theta)
+            distrust = distrust | ~self.hist_agrees(hist, state.est)
+        parts = self.loc.pf_step(k_pf, state.model, state.parts, action, z, distrust, pool)
         pts, ok = ray_points(z, params)
         mem = jnp.concatenate([pts, carry_points(state.mem, action, params)[:-9]])
         mem_ok = jnp.concatenate([ok, state.mem_ok[:-9]])
         moved = {"env": es2, "parts": parts, "finished": state.finished | term | trunc, "mem": mem, "mem_ok": mem_ok,
-                 **self._monitor(state, es2, parts, params)}
+                 "hist": hist, **self._monitor(state, es2, parts, params)}
         kept = {"env": state.env, "parts": state.parts, "finished": state.finished, "mem": state.mem,
-                "mem_ok": state.mem_ok, "est": state.est, "best": state.best, "stall": state.stall, "calm": state.calm}
+                "mem_ok": state.mem_ok, "est": state.est, "best": state.best, "stall": state.stall, "calm": state.calm,
+                "hist": state.hist}
         state = state.replace(**tree_select(state.finished, kept, moved))
         info = dict(info, final_observation=obs, final_pos=state.env.pos, final_theta=state.env.theta,
                     est_error=jnp.linalg.norm(state.est - state.env.pos))  # the monitor's estimate of these particles
         return obs, state, reward, term, trunc, info
+
+
+    @staticmethod
+    def _fs(table: jax.Array) -> jax.Array | None:
+        return table if table.size else None
+
+    def hist_agrees(self, hist: jax.Array, est: jax.Array) -> jax.Array:
+        """Whether the histogram puts at least ``HIST_AGREE_MASS`` within ``HIST_AGREE_RADIUS`` m of the
+        particles' estimate ``est`` [2]; where it does not, the particles sit on a place that the whole
+        history of readings has ruled out, and the kidnap term is the unlocalized one."""
+        x, y = self.hloc.centres(hist.shape[1:])
+        near = jnp.hypot(x - est[0], y - est[1]) <= HIST_AGREE_RADIUS
+        return jnp.sum(jnp.where(near, jnp.sum(hist, axis=0), 0.0)) >= HIST_AGREE_MASS
 
 
 def memory_blocked(state: PFNavState, params: EnvParams, cfg: QMDPConfig) -> jax.Array:
