@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every GPU figure of the README in one device call (the device tool allows one command per call):
 #   bash benchmarks/gpu_suite.sh [STEP ...]   (default: all steps; results land in benchmarks/results/)
-# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue16j issue16k issue17g issue17h issue17i issue16m (default: the ones without
+# Steps: train train64k env learn dp ablate ablate_full mjx compare issue22 issue16 issue16b issue16c issue16d issue16e issue16h issue16i issue16j issue16k issue17g issue17h issue17i issue17j issue16m (default: the ones without
 # digits or _full). Each step has its own time limit, so one slow
 # step cannot eat the others; a step whose script is absent is skipped.
 #   issue22 (~8 min): env steps/s with the rays cast against the boxes in reach (sensors.NEAR_BOXES,
@@ -178,19 +178,19 @@ for s in "${steps[@]}"; do
         --repeats 3 --jaxnav-profiles thesis-250 small --no-jaxmarl-step --name peers_issue22
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17g.tar" benchmarks/results/*issue17g* \
         benchmarks/results/*peers_issue22* 2>/dev/null; fi ;;
-    issue17h)  # (~330 s) issue 17 on the card: pf_mode from an unknown start on 256 held-out maps of rooms, halls
-      # and maze (eval.py, 4,096 particles a robot) beside the VI oracle with the true pose on the same maps; the
+    issue17h)  # (~460 s) issue 17 on the card: pf_mode from an unknown start on 256 held-out maps of rooms, halls
+      # and maze (eval.py's defaults: 16,384 particles a robot, the histogram proposal) beside the VI oracle with the true pose on the same maps; the
       # filter's throughput at 1,024 robots x 1,024 particles
       tag=$(python3 -c 'from benchmarks import common; print(common.device_tag())')
       for f in rooms halls maze; do
-        run 100 python3 eval.py --planner pf_mode --env "$f" --localize uniform --n-maps 256 --no-round-trip --out "/tmp/ev17h/$f"
+        run 120 python3 eval.py --planner pf_mode --env "$f" --localize uniform --n-maps 256 --no-round-trip --out "/tmp/ev17h/$f"
         cp "/tmp/ev17h/$f/report.md" "benchmarks/results/eval_pf_mode_${f}_256maps_issue17h_$tag.md" 2>/dev/null
         cp "/tmp/ev17h/$f/eval.json" "benchmarks/results/eval_pf_mode_${f}_256maps_issue17h_$tag.json" 2>/dev/null
       done
-      run 60 python3 eval.py --planner value_iteration --env rooms --env halls --env maze --n-maps 256 --no-round-trip \
+      run 50 python3 eval.py --planner value_iteration --env rooms --env halls --env maze --n-maps 256 --no-round-trip \
         --out /tmp/ev17h/vi
       cp /tmp/ev17h/vi/report.md "benchmarks/results/eval_vi_256maps_issue17h_$tag.md" 2>/dev/null
-      run 60 python3 -m benchmarks.localization --env maze-small --rules --throughput-robots 1024 --particles 1024 \
+      run 50 python3 -m benchmarks.localization --env maze-small --rules --throughput-robots 1024 --particles 1024 \
         --filters rays field --name localization_throughput_issue17h_1024x1024
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17h.tar" benchmarks/results/*issue17h* 2>/dev/null; fi ;;
     issue16m)  # the one call when the device budget allows one (~550 s): issue16k (issue 16's missing 1,000-map
@@ -212,6 +212,16 @@ for s in "${steps[@]}"; do
         --cell-factor 2 --name localization_bound_issue17i
       run 300 python3 -m benchmarks.thesis_run --n-envs 1024 --seeds 2 --name thesis_run_n1024_issue17i
       if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17i.tar" benchmarks/results/*issue17i* 2>/dev/null; fi ;;
+    issue17j)  # (~300 s) issue 17: pf_mode on 256 held-out thesis-250 maps from an unknown start with each proposal
+      # (the 250 m maps get the readings' under "auto"; is the histogram worth its cost there?)
+      tag=$(python3 -c 'from benchmarks import common; print(common.device_tag())')
+      for pr in readings histogram; do
+        run 140 python3 eval.py --planner pf_mode --env thesis-250 --localize uniform --proposal "$pr" --n-maps 256 --batch 64 \
+          --no-round-trip --out "/tmp/ev17j/$pr"
+        cp "/tmp/ev17j/$pr/report.md" "benchmarks/results/eval_pf_mode_thesis-250_${pr}_256maps_issue17j_$tag.md" 2>/dev/null
+        cp "/tmp/ev17j/$pr/eval.json" "benchmarks/results/eval_pf_mode_thesis-250_${pr}_256maps_issue17j_$tag.json" 2>/dev/null
+      done
+      if [ -n "${OUT:-}" ]; then tar -cf "$OUT/results_issue17j.tar" benchmarks/results/*issue17j* 2>/dev/null; fi ;;
     issue16j|issue16k)  # issue16k, the shortest call (~340 s): issue 16's missing 1,000-map rows (the learner and the
       # belief planner on rooms-250 and serpentine-250, the planner on clutter-250; the checkpoint in ckpt/default_halls)
       # and issue 17's filter throughput; issue16j (~520 s) adds the guided step at larger N and the default run timed

@@ -132,6 +132,7 @@ def main(argv=None):
 
     import jaxnav
     from jaxnav import evaluation
+    from jaxnav.planners import localized
 
     results = []
     for fam in args.families:
@@ -150,7 +151,7 @@ def main(argv=None):
         out = {n: np.concatenate([o[n] for o in outs], axis=1) for n in outs[0]}
         s = summary(at_steps(out, [t for t in STEPS_AT if t <= args.steps]))
         results.append({"family": fam, "maps": args.maps, "steps": args.steps, "particles": args.particles,
-                        "proposal": args.proposal or "default",
+                        "proposal": args.proposal or localized.PROPOSAL,
                         "hist_headings": args.hist_headings, "hist_cell_m": float(params.resolution) / args.cell_factor,
                         "wall_s": time.perf_counter() - t0, "at": s})
         print({t: (v["pf"]["below_1m"], v["hist"]["below_1m"]) for t, v in s.items()}, flush=True)
@@ -161,7 +162,7 @@ def main(argv=None):
              "start, median / 90th percentile / share within 1 m; the histogram row's last figure in brackets: its "
              "mean posterior mass within 1 m of the true position.", "", head, "|---|---|" + "---|" * len(ts)]
     for r in results:
-        for name, key in ((f"particles ({r['particles']:,}, the navigator's)", "pf"), (f"histogram ({r['hist_headings']} headings, {r['hist_cell_m']:g} m cells)", "hist")):
+        for name, key in ((f"particles ({r['particles']:,}, the navigator's; proposal {r['proposal']})", "pf"), (f"histogram ({r['hist_headings']} headings, {r['hist_cell_m']:g} m cells)", "hist")):
             cells = []
             for t in ts:
                 v = r["at"].get(t)
