@@ -151,11 +151,12 @@ def test_histogram_proposal_is_the_exact_filter_on_the_same_steps(nav):
 def test_reaches_goals_from_an_unknown_start_like_the_oracle():
     """Uniform prior over a known maze (64 m, something to see everywhere): on 6 held-out maps the
     navigator (1,024 particles, 400 steps) reaches at least 5 goals and never collides; the VI oracle
-    with the true pose reaches all 6. (Measured: 6 of 6; 512 particles: 5.)"""
+    with the true pose reaches all 6. (Measured: 6 of 6; 512 particles: 5.) The readings' proposal: the
+    histogram one (the default here) has its own test above and takes 8x the time (123 vs 15 s)."""
     env, params = jaxnav.make("maze")
     params = params.replace(max_steps=400)
     keys = evaluation.heldout_keys(0, 6)
-    penv, pol = navigators.make("pf_mode", env, params, particles=1024, prior="uniform")
+    penv, pol = navigators.make("pf_mode", env, params, particles=1024, prior="uniform", proposal="readings")
     res, _ = evaluation.evaluate_policy(penv, params, pol, keys, 6)
     _, oracle = navigators.make("value_iteration", env, params)
     ref, _ = evaluation.evaluate_policy(env, params, oracle, keys, 6)
