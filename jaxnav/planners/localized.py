@@ -7,9 +7,9 @@ The map is known, the pose is not. Each robot carries a particle belief of its p
 (``localization.Localizer``: the likelihood-field sensor model with the free-space score of readings
 at R, the env's motion model with a little
 filter-side noise, the kidnap term carried by poses drawn by the readings, tempering to a minimum
-ESS: the filter of ``benchmarks.localization --full-size``; with ``proposal="histogram"``, the default,
+ESS: the filter of ``benchmarks.localization --full-size``; on maps of up to 160 × 160 cells, by default,
 the kidnap term's poses are drawn from the exact histogram filter run beside the particles, see
-``PFNavEnv``); at the episode start it is the uniform
+``PFNavEnv``'s ``proposal``); at the episode start it is the uniform
 prior over free space corrected by the first readings (``Localizer.global_particles``, a pool of
 ``pool`` × particles poses), or all particles at the true start (``prior="known"``: tracking). The
 value-iteration cost-to-go of the known map (``vi_planner.VIPlanner``, one per leg) and the filter's
@@ -223,8 +223,7 @@ class PFNavEnv(EnvWrapper):
             hist = self.hloc.correct(model, self.hloc.uniform_prior(model), self._z(obs, params), self._fs(hist_fs))
         return obs, PFNavState(env=es, parts=parts, v=v, model=model, finished=jnp.bool_(False), kid_pos=kp[j],
                                kid_theta=kt[j], mem=mem, mem_ok=mem_ok, est=est, best=self._cost(v, es.leg, est, params),
-                               stall=jnp.int32(0), calm=jnp.int32(0), hist=hist,
-                               hist_fs=hist_fs)
+                               stall=jnp.int32(0), calm=jnp.int32(0), hist=hist, hist_fs=hist_fs)
 
     def _cost(self, v: jax.Array, leg: jax.Array, pos: jax.Array, params: EnvParams) -> jax.Array:
         """The leg's VI cost-to-go (m) at position ``pos`` (its cell; clamped to the map)."""
