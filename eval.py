@@ -155,6 +155,18 @@ def localize_settings(args) -> dict:
             "proposal": args.proposal or localized.PROPOSAL}
 
 
+def _proposal_words(proposal) -> str:
+    """The report's words for ``--proposal`` (none for a learner's filter, which has no such setting)."""
+    if proposal is None:
+        return ""
+    from jaxnav.planners import localized
+
+    hist = f", injected poses drawn from the histogram filter beside the particles (1 m cells × {localized.HIST_HEADINGS} headings)"
+    cells = math.isqrt(localized.HIST_MAX_CELLS)
+    return {"histogram": hist, "readings": ", injected poses drawn by the readings",
+            "auto": f"{hist} on maps of up to {cells} × {cells} cells, by the readings on larger ones"}[proposal]
+
+
 def localized(lrn, args):
     """The learner on its env wrapped in ``localization.LocalizedEnv`` (``--localize``): the pose it
     acts on comes from a particle filter; refused for observations other than eq. 5.13's 20 values.
@@ -548,11 +560,7 @@ def write_report(path, r: dict, fig_files=("fig5_2_paths.png",)) -> None:
                  f"particles per robot, kidnap term p = {lz['p_kidnap']}"
                  + (f", free-space score of readings at R every {lz['free_space_step']} m" if lz.get("free_space_step")
                     else "")
-                 + {"histogram": ", injected poses drawn from the histogram filter beside the particles (1 m cells × "
-                                 "18 headings)",
-                    "auto": ", injected poses drawn from the histogram filter beside the particles (1 m cells × 18 "
-                            "headings) on maps of up to 160 × 160 cells, by the readings on larger ones",
-                    "readings": ", injected poses drawn by the readings"}.get(lz.get("proposal"), "")
+                 + _proposal_words(lz.get("proposal"))
                  + (" (the run's own filter: it was trained on the estimate)" if lz.get("from") else "")
                  + (f", every robot carried to a random free pose at step {lz['kidnap_at']}" if lz.get("kidnap_at") is not None
                     else "") + ".", ""]

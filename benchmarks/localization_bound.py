@@ -56,16 +56,15 @@ def make_runner(env, params, particles: int, steps: int, headings: int = 36, cel
     import jax
     import jax.numpy as jnp
 
-    from jaxnav.localization import LocalizationConfig, Localizer
-    from jaxnav.planners import navigators
+    from jaxnav.localization import Localizer
+    from jaxnav.planners import localized, navigators
 
     opts = {} if proposal is None else {"proposal": proposal}
     penv, policy = navigators.make("pf_mode", env, params, particles=particles, prior="uniform", **opts)
     # The histogram: the navigator filter's Z (likelihood field, σ = 1 m) and filter-side motion noise,
     # no kidnap term (nothing is lost on the full grid, so it needs none).
-    fp = params.replace(heading_noise=0.02, step_noise=0.05)
-    loc = Localizer(fp, LocalizationConfig(n_headings=headings, sensor_model="field", sigma_min=1.0,
-                                           cell_factor=cell_factor, free_space_step=penv.loc.cfg.free_space_step))
+    loc = Localizer(penv.loc.params, localized.histogram_config(headings, penv.loc.cfg.free_space_step,
+                                                                cell_factor=cell_factor))
     n_rays, r_max = params.num_rays, params.max_range
 
     def hist_stats(f, pos):

@@ -129,6 +129,15 @@ def filter_config(particles: int, p_kidnap: float = 0.05, free_space_step: float
                               p_kidnap_localized=0.005 if p_kidnap > 0 else None, free_space_step=float(free_space_step))
 
 
+def histogram_config(headings: int, free_space_step: float, p_kidnap: float = 0.0, cell_factor: int = 1
+                     ) -> LocalizationConfig:
+    """The exact histogram filter beside the navigators' particles (their likelihood field with σ = 1 m and
+    free-space score; ``headings`` bins, ``cell_factor`` state cells per map cell, kidnap term ``p_kidnap``):
+    ``PFNavEnv``'s histogram proposal and ``benchmarks.localization_bound``'s reference."""
+    return LocalizationConfig(n_headings=headings, sensor_model="field", sigma_min=1.0, p_kidnap=float(p_kidnap),
+                              cell_factor=cell_factor, free_space_step=float(free_space_step))
+
+
 class PFNavEnv(EnvWrapper):
     """``env`` with a particle belief of the robot's pose in the state (module docstring).
 
@@ -190,8 +199,7 @@ class PFNavEnv(EnvWrapper):
         if proposal == "histogram":  # the exact filter (eq. 4.20) on 1 m cells beside the particles, the same Z
             fail_unless(isinstance(hist_headings, int) and hist_headings >= 4,
                         f"hist_headings={hist_headings!r}: allowed values are integers >= 4")
-            self.hloc = Localizer(fp, LocalizationConfig(n_headings=hist_headings, sensor_model="field", sigma_min=1.0,
-                                                         p_kidnap=HIST_P_KIDNAP, free_space_step=float(free_space_step)))
+            self.hloc = Localizer(fp, histogram_config(hist_headings, free_space_step, HIST_P_KIDNAP))
 
     def _z(self, obs: jax.Array, params: EnvParams) -> jax.Array:
         return obs[:params.num_rays] * params.max_range
